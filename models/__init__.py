@@ -1,0 +1,1 @@
+"""Parameter sets (TOML) with their sources; read by :mod:`orv_ocp.presets`."""

@@ -1,0 +1,1 @@
+"""Physical models: valves, FAMs and loads, as CasADi expressions. No grids, no solvers."""

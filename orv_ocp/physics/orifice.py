@@ -1,0 +1,26 @@
+"""The orifice law (seed eq. 1-4), defined once for every port, crossflow path and energy book."""
+
+from __future__ import annotations
+
+import math
+
+
+def flow_coefficient(rated_flow: float, rated_pressure_drop: float, max_opening: float) -> float:
+    """Valve flow coefficient ``c_v`` [m^3/s / (m sqrt(Pa))] (seed eq. 2).
+
+    ``c_v = Q_N / sqrt(dp_N / 2) / x_max``: ``rated_flow`` Q_N [m^3/s] at
+    ``rated_pressure_drop`` dp_N [Pa] across the whole valve (both lands, so dp_N/2 per land),
+    ``max_opening`` x_max [m].
+    """
+    return rated_flow / math.sqrt(rated_pressure_drop / 2.0) / max_opening
+
+
+def orifice_flow(c_v, opening, dp, dp_reg):
+    """Flow [m^3/s] through an opening [m] under a drop dp [Pa] (positive dp, positive flow).
+
+    The regularised law ``c_v x dp / (dp^2 + dp_reg^2)^(1/4)``: equal to
+    ``c_v x sqrt(|dp|) sgn(dp)`` for ``|dp| >> dp_reg`` [Pa], with a finite slope at dp = 0 so
+    that integrators and IPOPT can use it. Simulation and optimisation use this same law.
+    Works on floats, numpy arrays and CasADi expressions.
+    """
+    return c_v * opening * dp / (dp * dp + dp_reg * dp_reg) ** 0.25

@@ -1,0 +1,105 @@
+"""PNG plots of a run. Headless (Agg); each function writes one file and returns its path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .trajectory import Trajectory
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    tmp.replace(path)
+    _pyplot().close(fig)
+    return path
+
+
+def plot_pressures(run: Trajectory, path: Path, title: str = "") -> Path:
+    """Normalised pressure P_k / P_s against time, one line per unit (the seed's Figure 2)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    ps = run.model.supply_pressure
+    for k, p in enumerate(run.signals["pressure"]):
+        ax.plot(run.t, p / ps, label=f"FAM {k + 1}")
+    ax.set(xlabel="time [s]", ylabel="pressure / supply pressure [-]", title=title,
+           ylim=(-0.05, 1.1))
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(fig, path)
+
+
+def plot_spool(run: Trajectory, path: Path, title: str = "") -> Path:
+    """Spool position(s) [mm] against time, with the ORV's port switch points."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 3.2))
+    spools = run.signals["spool"]
+    for j, s in enumerate(spools):
+        ax.plot(run.t, 1e3 * s, label="spool" if len(spools) == 1 else f"spool {j + 1}")
+    valve = run.model.valve
+    if hasattr(valve, "switch_point"):
+        for k in range(run.model.units):
+            ax.axhline(1e3 * valve.switch_point(k), color="0.6", lw=0.8, ls="--")
+    ax.set(xlabel="time [s]", ylabel="spool position [mm]", title=title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(fig, path)
+
+
+def plot_mechanics(run: Trajectory, path: Path, title: str = "",
+                   reference: np.ndarray | None = None) -> Path:
+    """Bundle and unit forces [N] (with the reference, if any), or strains for a free load."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    if run.model.load.has_force:
+        ax.plot(run.t, run.signals["force"][0], "k", lw=2, label="bundle")
+        for k, f in enumerate(run.signals["unit_force"]):
+            ax.plot(run.t, f, lw=1, label=f"unit {k + 1}")
+        if reference is not None:
+            ax.plot(run.t, reference, "r--", lw=1.5, label="reference")
+        ax.set(ylabel="force [N]")
+    else:
+        for k, e in enumerate(run.signals["strain"]):
+            ax.plot(run.t, e, label=f"FAM {k + 1}")
+        ax.set(ylabel="strain [-]")
+    ax.set(xlabel="time [s]", title=title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(fig, path)
+
+
+def plot_energy(run: Trajectory, path: Path, title: str = "") -> Path:
+    """Where the supply energy went: one bar per energy book [J]."""
+    plt = _pyplot()
+    books = run.energy
+    keys = ["supply", "meter_in", "exhaust", "crossflow", "work", "compression", "tank_return"]
+    fig, ax = plt.subplots(figsize=(6.4, 3.2))
+    ax.bar(keys, [books[k] for k in keys],
+           color=["k", "C3", "C1", "C4", "C2", "C0", "0.5"])
+    ax.set(ylabel="energy [J]", title=title)
+    ax.tick_params(axis="x", rotation=30)
+    ax.grid(alpha=0.3, axis="y")
+    return _save(fig, path)
+
+
+def plot_run(run: Trajectory, folder: Path, title: str = "",
+             reference: np.ndarray | None = None) -> list[Path]:
+    """The standard set: pressure.png, spool.png, force.png or strain.png, energy.png."""
+    folder = Path(folder)
+    mech = "force.png" if run.model.load.has_force else "strain.png"
+    return [plot_pressures(run, folder / "pressure.png", title),
+            plot_spool(run, folder / "spool.png", title),
+            plot_mechanics(run, folder / mech, title, reference),
+            plot_energy(run, folder / "energy.png", title)]

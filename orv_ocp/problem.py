@@ -1,0 +1,346 @@
+"""Problem files (``../shared/FORMAT.md``): TOML in, validated SI dataclasses out.
+
+``load(path)`` reads a file, ``from_dict(table)`` a parsed one. Every physical value may be a
+number (SI) or a quantity string; defaults come from the parameter sets in ``models/``
+(the Moog G761 valve, the seed's FAM, hydraulic oil), chosen per table by ``preset``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from .checks import Section
+from .errors import ProblemError
+from .physics.bundle import BundleModel
+from .physics.fam import FREE_STRAIN_MAX_PRESSURE, MAGIC_ANGLE, TonduLopezFAM, free_strain_polynomial
+from .physics.loads import FreeLoad, IsometricLoad, MassSpringLoad
+from .physics.orifice import flow_coefficient
+from .physics.spool import DynamicSpool, IdealSpool
+from .physics.valves import MVS, ORV, Ports
+from .quantities import describe
+
+SYSTEMS = ("orv", "mvs")
+LOADS = ("free", "isometric", "mass-spring")
+MAX_UNITS = 16
+TOP_LEVEL = ("name", "system", "units", "supply", "fluid", "valve", "fam", "load", "simulate",
+             "ocp", "mpc")
+DEFAULT_PRESETS = {"valve": "moog_g761", "fam": "seed_fam", "fluid": "hydraulic_oil"}
+
+
+def preset(name: str, table: str) -> dict:
+    """The ``[table]`` of the parameter set ``models/<name>.toml``."""
+    if not isinstance(name, str) or not name.replace("_", "").replace("-", "").isalnum():
+        raise ProblemError(f"[{table}] preset must be the name of a file in models/ (got {name!r})")
+    try:
+        text = resources.files("orv_ocp.models").joinpath(f"{name}.toml").read_text()
+    except (FileNotFoundError, OSError):
+        known = sorted(p.name[:-5] for p in resources.files("orv_ocp.models").iterdir()
+                       if p.name.endswith(".toml"))
+        raise ProblemError(f"[{table}] preset must be one of {', '.join(known)} (got {name!r})") from None
+    return tomllib.loads(text).get(table, {})
+
+
+@dataclass(frozen=True)
+class ValveSpec:
+    """The valve, SI: flows [m^3/s], pressures [Pa], lengths [m], rates [m/s], f [Hz]."""
+
+    rated_flow: float
+    rated_pressure_drop: float
+    port_width: float
+    lap: float
+    crossflow: bool
+    crossflow_gate: str
+    crossflow_width: float
+    regularisation_pressure: float
+    spool: str
+    max_spool_rate: float
+    natural_frequency: float
+    damping: float
+    gain: float
+    hysteresis: float
+    hysteresis_velocity: float
+
+    @property
+    def flow_coefficient(self) -> float:
+        """c_v [m^3/s/(m sqrt(Pa))], seed eq. 2 with x_max = port width."""
+        return flow_coefficient(self.rated_flow, self.rated_pressure_drop, self.port_width)
+
+
+@dataclass(frozen=True)
+class LoadSpec:
+    """The load: ``kind``; isometric ``contraction`` [m]; mass-spring ``mass`` [kg],
+    ``stiffness`` [N/m], ``damping`` [N s/m], ``preload`` [N]."""
+
+    kind: str
+    contraction: float = 0.0
+    mass: float = 0.0
+    stiffness: float = 0.0
+    damping: float = 0.0
+    preload: float = 0.0
+
+
+@dataclass(frozen=True)
+class SimulateSpec:
+    """A prescribed spool trajectory: ``points`` rows [t, s_1, ...] (s, m), piecewise linear;
+    ``samples`` output points; ``initial_pressure`` [Pa] per unit."""
+
+    duration: float
+    points: tuple[tuple[float, ...], ...]
+    samples: int
+    initial_pressure: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A validated problem, every value in SI units. ``raw`` is the table it came from."""
+
+    name: str
+    system: str
+    units: int
+    supply_pressure: float
+    tank_pressure: float
+    compressibility: float
+    valve: ValveSpec
+    fams: tuple[TonduLopezFAM, ...]
+    load: LoadSpec
+    simulate: SimulateSpec | None = None
+    raw: dict = field(default_factory=dict, compare=False, repr=False)
+    source: Path | None = field(default=None, compare=False)
+
+    @property
+    def spools(self) -> int:
+        """Number of spools: 1 for the ORV, one per unit for the MVS."""
+        return 1 if self.system == "orv" else self.units
+
+    def model(self, **valve_overrides: Any) -> BundleModel:
+        """The physical model (CasADi). ``valve_overrides`` replace :class:`ValveSpec` fields,
+        e.g. ``crossflow_gate="smooth"`` for an NLP."""
+        v = replace(self.valve, **valve_overrides) if valve_overrides else self.valve
+        ports = Ports(v.flow_coefficient, v.port_width, v.lap, v.regularisation_pressure)
+        valve = (ORV(ports, self.units, v.crossflow, v.crossflow_gate, v.crossflow_width)
+                 if self.system == "orv" else MVS(ports, self.units))
+        spool = (IdealSpool(v.max_spool_rate) if v.spool == "ideal" else
+                 DynamicSpool(v.natural_frequency, v.damping, v.gain, v.hysteresis,
+                              v.hysteresis_velocity))
+        load = {"free": lambda: FreeLoad(),
+                "isometric": lambda: IsometricLoad(self.load.contraction),
+                "mass-spring": lambda: MassSpringLoad(self.load.mass, self.load.stiffness,
+                                                      self.load.damping, self.load.preload),
+                }[self.load.kind]()
+        return BundleModel(valve=valve, spool=spool, fams=self.fams, load=load,
+                           supply_pressure=self.supply_pressure, tank_pressure=self.tank_pressure,
+                           compressibility=self.compressibility)
+
+    def parameters(self) -> dict:
+        """Every resolved parameter, SI units (the ``parameters`` block of a result file)."""
+        return {
+            "system": self.system, "units": self.units,
+            "supply": {"pressure": self.supply_pressure, "tank_pressure": self.tank_pressure},
+            "fluid": {"compressibility": self.compressibility,
+                      "bulk_modulus": 1.0 / self.compressibility},
+            "valve": {**asdict(self.valve), "flow_coefficient": self.valve.flow_coefficient},
+            "fam": [asdict(f) for f in self.fams],
+            "load": asdict(self.load),
+            "simulate": asdict(self.simulate) if self.simulate else None,
+        }
+
+
+def load(path: str | Path) -> Problem:
+    """Read and validate a problem file. Raises :class:`ProblemError` (one line)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ProblemError(f"problem file {str(path)!r} cannot be read ({exc.strerror})") from None
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ProblemError(f"problem file {str(path)!r} is not valid TOML ({exc})") from None
+    return from_dict(table, source=path)
+
+
+def from_dict(table: dict, *, source: Path | None = None) -> Problem:
+    """Validate a parsed problem table (as :func:`load` after TOML parsing)."""
+    top = Section("", table)
+    name = top.text("name", source.stem if source else "problem")
+    system = top.choice("system", SYSTEMS)
+    units = top.integer("units", minimum=1, maximum=MAX_UNITS)
+
+    supply = Section("supply", top.raw("supply"))
+    tank = supply.nonnegative("tank_pressure", "pressure", 0.0)
+    ps = supply.quantity("pressure", "pressure", rule=lambda p: p > tank,
+                         rule_text=f"above tank_pressure ({describe(tank, 'pressure')})")
+    supply.done()
+
+    fluid = _section("fluid", top)
+    if fluid.has("bulk_modulus") and fluid.has("compressibility"):
+        raise ProblemError("[fluid] give bulk_modulus or compressibility, not both")
+    if fluid.has("compressibility"):
+        beta = fluid.quantity("compressibility", "compressibility",
+                              rule=lambda c: 1e-11 <= c <= 1e-4,
+                              rule_text="between 1e-11 and 1e-4 1/Pa (a bulk modulus of 10 kPa to 100 GPa)")
+    else:
+        beta = 1.0 / fluid.quantity("bulk_modulus", "pressure",
+                                    rule=lambda k: 1e4 <= k <= 1e11,
+                                    rule_text="between 10 kPa and 100 GPa")
+    fluid.done()
+
+    valve = _valve(_section("valve", top), system, units)
+    fams = _fams(top, units)
+    load_spec = _load(Section("load", top.raw("load", {"kind": "free"})), fams, ps)
+    sim = None
+    if top.has("simulate"):
+        sim = _simulate(Section("simulate", top.raw("simulate")), system, units, tank, ps)
+    for key in ("ocp", "mpc"):
+        if top.has(key) and not isinstance(top.raw(key), dict):
+            raise ProblemError(f"[{key}] must be a table (got {top.raw(key)!r})")
+    top.done()
+    return Problem(name=name, system=system, units=units, supply_pressure=ps,
+                   tank_pressure=tank, compressibility=beta, valve=valve, fams=fams,
+                   load=load_spec, simulate=sim, raw=copy.deepcopy(table), source=source)
+
+
+def _section(name: str, top: Section) -> Section:
+    """A table whose defaults come from its preset (``preset = "..."``, or the default one)."""
+    table = top.raw(name, {})
+    if not isinstance(table, dict):
+        raise ProblemError(f"[{name}] must be a table (got {table!r})")
+    sec = Section(name, table, preset(table.get("preset", DEFAULT_PRESETS[name]), name))
+    sec.read.add("preset")
+    return sec
+
+
+def _valve(v: Section, system: str, units: int) -> ValveSpec:
+    width = v.positive("port_width", "length")
+    lap = v.nonnegative("lap", "length")
+    spool = v.choice("spool", ("ideal", "dynamic"))
+    gate = v.choice("crossflow_gate", ("exact", "smooth"))
+    if system == "orv":
+        default_gain = (units - 1) * (width + lap) + width + 0.5 * lap
+    else:
+        default_gain = width + 0.5 * lap
+    spec = ValveSpec(
+        rated_flow=v.positive("rated_flow", "flow"),
+        rated_pressure_drop=v.positive("rated_pressure_drop", "pressure"),
+        port_width=width, lap=lap,
+        crossflow=v.boolean("crossflow") if system == "orv" else False,
+        crossflow_gate=gate,
+        crossflow_width=v.positive("crossflow_width", "length"),
+        regularisation_pressure=v.positive("regularisation_pressure", "pressure"),
+        spool=spool,
+        max_spool_rate=v.positive("max_spool_rate", "velocity"),
+        natural_frequency=v.positive("natural_frequency", "frequency"),
+        damping=v.positive("damping", "dimensionless"),
+        gain=v.positive("gain", "length", default_gain),
+        hysteresis=v.nonnegative("hysteresis", "length"),
+        hysteresis_velocity=v.positive("hysteresis_velocity", "velocity"),
+    )
+    if system == "mvs" and v.has("crossflow") and v.table["crossflow"] is not False:
+        raise ProblemError(f"[valve] crossflow must be false for the mvs (got {v.table['crossflow']!r})")
+    v.read.add("crossflow")
+    v.done()
+    return spec
+
+
+def _fams(top: Section, units: int) -> tuple[TonduLopezFAM, ...]:
+    raw = top.raw("fam", {})
+    tables = raw if isinstance(raw, list) else [raw] * units
+    if isinstance(raw, list) and len(raw) != units:
+        raise ProblemError(f"[[fam]] must have one table per unit ({units}) (got {len(raw)})")
+    fams = []
+    for k, table in enumerate(tables):
+        if not isinstance(table, dict):
+            raise ProblemError(f"[fam] must be a table (got {table!r})")
+        name = f"fam.{k + 1}" if isinstance(raw, list) else "fam"
+        f = Section(name, table, preset(table.get("preset", DEFAULT_PRESETS["fam"]), "fam"))
+        f.read.add("preset")
+        fams.append(TonduLopezFAM(
+            braid_angle=f.quantity("braid_angle", "angle", rule=lambda a: 0 < a < MAGIC_ANGLE,
+                                   rule_text="above 0 deg and below 54.7 deg"),
+            radius=f.positive("radius", "length"),
+            length=f.positive("length", "length"),
+            dead_volume=f.nonnegative("dead_volume", "volume"),
+        ))
+        f.done()
+    return tuple(fams)
+
+
+def _load(sec: Section, fams, supply_pressure: float) -> LoadSpec:
+    kind = sec.choice("kind", LOADS)
+    if kind == "free":
+        sec.done()
+        if supply_pressure > FREE_STRAIN_MAX_PRESSURE:
+            raise ProblemError(
+                f"[supply] pressure must be at most 0.7 MPa with the free load, the free-strain "
+                f"fit's range (got {describe(supply_pressure, 'pressure')})")
+        strain = float(free_strain_polynomial(supply_pressure))
+        for f in fams:
+            if strain >= f.max_strain:
+                raise ProblemError(
+                    f"[fam] braid_angle must give a zero-force strain above the free strain "
+                    f"{strain:.3f} at supply pressure with the free load (got "
+                    f"{math.degrees(f.braid_angle):.4g} deg: zero force at {f.max_strain:.3f})")
+        return LoadSpec(kind)
+    if kind == "isometric":
+        shortest = min(f.length * f.max_strain for f in fams)
+        longest = min(f.length for f in fams)
+        x0 = sec.quantity("contraction", "length", rule=lambda x: -longest < x < shortest,
+                          rule_text=f"between -length and the zero-force contraction "
+                                    f"({shortest:.4g} m)")
+        sec.done()
+        return LoadSpec(kind, contraction=x0)
+    spec = LoadSpec(kind, mass=sec.positive("mass", "mass"),
+                    stiffness=sec.nonnegative("stiffness", "stiffness", 0.0),
+                    damping=sec.nonnegative("damping", "damping", 0.0),
+                    preload=sec.quantity("preload", "force", 0.0))
+    sec.done()
+    return spec
+
+
+def _simulate(sec: Section, system: str, units: int, tank: float, ps: float) -> SimulateSpec:
+    spools = 1 if system == "orv" else units
+    if sec.has("spool_points"):
+        if sec.has("spool_rate") or sec.has("spool_start"):
+            raise ProblemError("[simulate] give spool_points or spool_rate/spool_start, not both")
+        rows = sec.number_rows("spool_points", 1 + spools)
+        times = [r[0] for r in rows]
+        if times[0] != 0.0 or any(b <= a for a, b in zip(times, times[1:])):
+            raise ProblemError(f"[simulate] spool_points times must start at 0 and increase "
+                               f"(got {times})")
+        duration = sec.quantity("duration", "time", times[-1], rule=lambda d: d > 0,
+                                rule_text="positive")
+        if duration > times[-1]:   # hold the last position
+            rows.append([duration] + rows[-1][1:])
+        points = tuple(tuple(r) for r in rows if r[0] <= duration)
+        if points[-1][0] < duration:
+            points += (_interpolate(rows, duration),)
+    else:
+        duration = sec.positive("duration", "time")
+        rate = sec.quantity("spool_rate", "velocity")
+        start = sec.quantity("spool_start", "length", 0.0)
+        points = ((0.0,) + (start,) * spools, (duration,) + (start + rate * duration,) * spools)
+    samples = sec.integer("samples", 1001, minimum=2, maximum=1_000_000)
+    initial = sec.raw("initial_pressure", tank)
+    values = initial if isinstance(initial, list) else [initial] * units
+    if len(values) != units:
+        raise ProblemError(f"[simulate] initial_pressure must have one value per unit ({units}) "
+                           f"(got {len(values)})")
+    pressures = tuple(Section("simulate", {"initial_pressure": p}).quantity(
+        "initial_pressure", "pressure", rule=lambda p: tank <= p <= ps,
+        rule_text="between tank and supply pressure") for p in values)
+    sec.done()
+    return SimulateSpec(duration, points, samples, pressures)
+
+
+def _interpolate(rows: list[list[float]], t: float) -> tuple[float, ...]:
+    for a, b in zip(rows, rows[1:]):
+        if a[0] <= t <= b[0]:
+            f = (t - a[0]) / (b[0] - a[0])
+            return (t,) + tuple(x + f * (y - x) for x, y in zip(a[1:], b[1:]))
+    return (t,) + tuple(rows[-1][1:])

@@ -1,0 +1,95 @@
+"""Quantity strings at the edge: ``"38 L/min"`` -> 6.33e-4 (SI), with the key in every error.
+
+Everything inside orv-ocp is SI. A problem file may give a plain number (taken as SI) or a
+string with a unit, parsed by pint. This module is the only place that converts units.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from typing import Any
+
+from .errors import ProblemError
+
+# Dimension name -> (SI unit understood by pint, pint dimensionality string, example)
+DIMENSIONS: dict[str, tuple[str, str, str]] = {
+    "pressure": ("Pa", "[mass] / [length] / [time] ** 2", "0.6 MPa"),
+    "compressibility": ("1/Pa", "[length] * [time] ** 2 / [mass]", "1e-9 1/Pa"),
+    "flow": ("m**3/s", "[length] ** 3 / [time]", "38 L/min"),
+    "length": ("m", "[length]", "4.76 mm"),
+    "volume": ("m**3", "[length] ** 3", "2 mL"),
+    "angle": ("rad", "", "33 deg"),
+    "time": ("s", "[time]", "2 s"),
+    "frequency": ("Hz", "1 / [time]", "200 Hz"),
+    "velocity": ("m/s", "[length] / [time]", "2.16 mm/s"),
+    "mass": ("kg", "[mass]", "2 kg"),
+    "force": ("N", "[length] * [mass] / [time] ** 2", "50 N"),
+    "stiffness": ("N/m", "[mass] / [time] ** 2", "2000 N/m"),
+    "damping": ("N*s/m", "[mass] / [time]", "20 N s/m"),
+    "dimensionless": ("", "", "0.5"),
+}
+
+
+@lru_cache(maxsize=1)
+def registry():
+    """The shared pint registry (built once, lazily: it takes a moment to load)."""
+    import pint
+
+    return pint.UnitRegistry()
+
+
+def _where(section: str, key: str) -> str:
+    return f"[{section}] {key}" if section else key
+
+
+def to_si(value: Any, dimension: str, *, section: str, key: str) -> float:
+    """Return ``value`` in SI units as a finite float.
+
+    ``value`` is a number (already SI) or a string with a unit of the given ``dimension``
+    (a key of :data:`DIMENSIONS`). Raises :class:`ProblemError` naming ``[section] key``.
+    """
+    unit, dims, example = DIMENSIONS[dimension]
+    where = _where(section, key)
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise ProblemError(
+            f"{where} must be a {dimension} as a number (SI) or a string like '{example}' "
+            f"(got {value!r})"
+        )
+    if isinstance(value, str):
+        ureg = registry()
+        try:
+            q = ureg.Quantity(value.strip())
+        except Exception:  # pint raises many kinds for unparsable text
+            raise ProblemError(
+                f"{where} must be a {dimension} like '{example}' (got {value!r}: not a quantity)"
+            ) from None
+        if not isinstance(q, ureg.Quantity):  # a bare number string: SI
+            q = ureg.Quantity(float(q))
+        try:
+            if dimension == "frequency" and "radian" in str(q.units):
+                number = float(q.to("radian / second").magnitude) / (2 * math.pi)
+            elif dimension in ("angle", "dimensionless"):
+                number = float(q.to("radian" if dimension == "angle" else "dimensionless").magnitude)
+            else:
+                number = float(q.to(unit).magnitude)
+        except Exception:
+            raise ProblemError(
+                f"{where} must be a {dimension} like '{example}' (got {value!r}: "
+                f"its unit is not a {dimension})"
+            ) from None
+    else:
+        number = float(value)
+    if not math.isfinite(number):
+        raise ProblemError(f"{where} must be finite (got {value!r})")
+    return number
+
+
+def describe(value: float, dimension: str) -> str:
+    """A short human string of an SI value, for error messages (``"60 deg"``, ``"0.6 MPa"``)."""
+    if dimension == "angle":
+        return f"{math.degrees(value):.4g} deg"
+    if dimension == "pressure":
+        return f"{value / 1e6:.4g} MPa"
+    unit = DIMENSIONS[dimension][0]
+    return f"{value:.4g} {unit}".strip()

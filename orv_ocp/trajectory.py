@@ -1,0 +1,85 @@
+"""A sampled run of the model (simulation or optimal control): signals, energy books, JSON.
+
+Both ``simulate`` and ``solve`` return objects built on :class:`Trajectory`, so a result file,
+its plots and its energy books are made one way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .physics.bundle import BundleModel
+from .physics.energy import ENERGY_KEYS, balance_residual, efficiency, throttling_loss
+
+
+def evaluate_signals(model: BundleModel, states: np.ndarray, controls: np.ndarray) -> dict:
+    """Every model signal on a grid: ``states`` (nx, N) and ``controls`` (nu, N) [SI] ->
+    {name: array (rows, N)}."""
+    n = states.shape[1]
+    mapped = model.signals.map(n)
+    out = mapped(x=states, u=controls)
+    return {k: np.array(v) for k, v in out.items()}
+
+
+@dataclass
+class Trajectory:
+    """A run sampled at times ``t`` [s]: states (nx, N) and controls (nu, N) in SI units;
+    ``energy_t``: each energy book [J] accumulated from t[0] to every t."""
+
+    model: BundleModel
+    t: np.ndarray
+    states: np.ndarray
+    controls: np.ndarray
+    energy_t: dict[str, np.ndarray]
+    signals: dict[str, np.ndarray] = field(init=False)
+
+    def __post_init__(self):
+        self.signals = evaluate_signals(self.model, self.states, self.controls)
+
+    @property
+    def energy(self) -> dict[str, float]:
+        """The energy books over the whole run [J] (MODEL.md section 4)."""
+        return {k: float(v[-1]) for k, v in self.energy_t.items()}
+
+    def energy_summary(self) -> dict[str, float | None]:
+        """The books plus throttling loss, efficiency and the closure residual [J]."""
+        books = self.energy
+        return {**books, "throttling": throttling_loss(books), "efficiency": efficiency(books),
+                "balance_residual": balance_residual(books)}
+
+    def sample(self, name: str) -> np.ndarray:
+        """A state, control or signal by name, sampled at ``t`` (1-D for single rows)."""
+        if name in self.model.state_names:
+            return self.states[self.model.index(name)]
+        if name in self.model.control_names:
+            return self.controls[self.model.control_names.index(name)]
+        if name in self.signals:
+            value = self.signals[name]
+            return value[0] if value.shape[0] == 1 else value
+        known = sorted({*self.model.state_names, *self.model.control_names, *self.signals})
+        raise KeyError(f"no signal {name!r} (known: {', '.join(known)})")
+
+    def trajectories(self) -> dict[str, Any]:
+        """The FORMAT.md trajectory keys: t, spool, pressure, contraction, force, unit_force."""
+        has_force = self.model.load.has_force
+        return {
+            "t": self.t.tolist(),
+            "spool": self.signals["spool"].tolist(),
+            "pressure": self.signals["pressure"].tolist(),
+            "contraction": self.signals["contraction"].tolist(),
+            "strain": self.signals["strain"].tolist(),
+            "force": self.signals["force"][0].tolist() if has_force else None,
+            "unit_force": self.signals["unit_force"].tolist() if has_force else None,
+            "controls": {name: self.controls[i].tolist()
+                         for i, name in enumerate(self.model.control_names)},
+        }
+
+
+def accumulate(t: np.ndarray, rates: np.ndarray) -> dict[str, np.ndarray]:
+    """Trapezoidal running integrals of power rows (ENERGY_KEYS order) [W] -> [J]."""
+    steps = 0.5 * (rates[:, 1:] + rates[:, :-1]) * np.diff(t)
+    cum = np.concatenate([np.zeros((rates.shape[0], 1)), np.cumsum(steps, axis=1)], axis=1)
+    return {k: cum[i] for i, k in enumerate(ENERGY_KEYS)}
