@@ -11,7 +11,6 @@ import copy
 import math
 import tomllib
 from dataclasses import asdict, dataclass, field, replace
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -33,17 +32,23 @@ TOP_LEVEL = ("name", "system", "units", "supply", "fluid", "valve", "fam", "load
 DEFAULT_PRESETS = {"valve": "moog_g761", "fam": "seed_fam", "fluid": "hydraulic_oil"}
 
 
+def shipped(folder: str) -> Path:
+    """A data folder shipped with orv-ocp (``models``, ``problems``): inside the installed
+    package, or beside it in a source checkout."""
+    here = Path(__file__).resolve().parent
+    for candidate in (here / folder, here.parent / folder):
+        if candidate.is_dir():
+            return candidate
+    raise FileNotFoundError(f"orv-ocp's {folder}/ folder is missing from the installation")
+
+
 def preset(name: str, table: str) -> dict:
     """The ``[table]`` of the parameter set ``models/<name>.toml``."""
-    if not isinstance(name, str) or not name.replace("_", "").replace("-", "").isalnum():
-        raise ProblemError(f"[{table}] preset must be the name of a file in models/ (got {name!r})")
-    try:
-        text = resources.files("orv_ocp.models").joinpath(f"{name}.toml").read_text()
-    except (FileNotFoundError, OSError):
-        known = sorted(p.name[:-5] for p in resources.files("orv_ocp.models").iterdir()
-                       if p.name.endswith(".toml"))
-        raise ProblemError(f"[{table}] preset must be one of {', '.join(known)} (got {name!r})") from None
-    return tomllib.loads(text).get(table, {})
+    models = shipped("models")
+    known = sorted(p.stem for p in models.glob("*.toml"))
+    if not isinstance(name, str) or name not in known:
+        raise ProblemError(f"[{table}] preset must be one of {', '.join(known)} (got {name!r})")
+    return tomllib.loads((models / f"{name}.toml").read_text()).get(table, {})
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,41 @@
+"""Shared fixtures: problem tables built in code, so each test states what it varies."""
+
+from __future__ import annotations
+
+import copy
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+ROOT = Path(__file__).resolve().parents[1]
+PROBLEMS = ROOT / "problems"
+
+
+def table(system="orv", units=2, *, load=None, simulate=None, valve=None, **top):
+    """A problem table: the seed's valve, FAM and oil, 0.6 MPa supply."""
+    t = {
+        "name": "test", "system": system, "units": units,
+        "supply": {"pressure": "0.6 MPa", "tank_pressure": "0 Pa"},
+        "fluid": {"bulk_modulus": "1 GPa"},
+        "valve": {"crossflow": system == "orv", **(valve or {})},
+        "fam": {"braid_angle": "33 deg", "radius": "4.76 mm", "length": "200 mm"},
+        "load": load or {"kind": "free"},
+    }
+    if system == "mvs":
+        t["valve"].pop("crossflow")
+    if simulate is not None:
+        t["simulate"] = simulate
+    t.update(top)
+    return copy.deepcopy(t)
+
+
+MASS_SPRING = {"kind": "mass-spring", "mass": "2 kg", "stiffness": "20000 N/m",
+               "damping": "40 N s/m", "preload": "10 N"}
+
+
+@pytest.fixture
+def root() -> Path:
+    return ROOT

@@ -1,0 +1,62 @@
+"""The orv-ocp command as a process: outputs, exit codes, one-line errors."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from conftest import PROBLEMS
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "orv_ocp.cli", *args], capture_output=True,
+                          text=True, cwd=cwd, env={**os.environ, "MPLBACKEND": "Agg"})
+
+
+def test_simulate_writes_result_and_plots(tmp_path):
+    out = tmp_path / "fig2"
+    proc = run("simulate", str(PROBLEMS / "figure2.toml"), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((out / "result.json").read_text())
+    for key in ("problem", "system", "units", "command", "status", "success", "t", "spool",
+                "pressure", "contraction", "force", "unit_force", "energy", "solver", "parameters"):
+        assert key in doc, key
+    assert doc["success"] is True and doc["command"] == "simulate" and doc["force"] is None
+    assert len(doc["pressure"]) == 2 and len(doc["pressure"][0]) == len(doc["t"])
+    assert set(doc["energy"]) == {"supply", "meter_in", "exhaust", "crossflow", "work",
+                                  "compression", "tank_return"}
+    for png in ("pressure.png", "spool.png", "strain.png", "energy.png"):
+        assert (out / png).stat().st_size > 5000
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]   # no temporary left
+
+
+@pytest.mark.parametrize("text, key", [
+    ('system = "orv"\nunits = 2\n[supply]\npressure = "0.6 MPa"\n[fam]\nbraid_angle = "60 deg"\n', "[fam] braid_angle"),
+    ('system = "orv"\nunits = 2\n[supply]\npressure = "0.6 MPa"\n[simulate]\nduration = "-1 s"\nspool_rate = 0.001\n', "[simulate] duration"),
+    ('system = "orv"\nunits = 2\n[supply\n', "not valid TOML"),
+])
+def test_bad_file_is_one_line_exit_2(tmp_path, text, key):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    proc = run("simulate", str(path), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and key in proc.stderr
+    assert "Traceback" not in proc.stderr and not (tmp_path / "o" / "result.json").exists()
+
+
+def test_bad_arguments_exit_2(tmp_path):
+    for args in (["simulate"], ["frobnicate"], ["simulate", "missing.toml", "--out", str(tmp_path)]):
+        proc = run(*args)
+        assert proc.returncode == 2 and proc.stderr.count("\n") == 1, (args, proc.stderr)
+
+
+def test_result_json_is_replaced_atomically(tmp_path):
+    from orv_ocp.results import write_json
+    target = tmp_path / "result.json"
+    write_json(target, {"a": 1})
+    with pytest.raises(TypeError):
+        write_json(target, {"a": object()})       # fails half way through json.dump
+    assert json.loads(target.read_text()) == {"a": 1}
+    assert [p.name for p in tmp_path.iterdir()] == ["result.json"]

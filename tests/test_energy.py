@@ -1,0 +1,55 @@
+"""Energy books: they close, and the work and compression books agree with a second method
+(the load's own mechanical energy; the compressed fluid's elastic energy)."""
+
+import numpy as np
+import pytest
+
+import orv_ocp
+from orv_ocp.physics.energy import balance_residual
+
+from conftest import MASS_SPRING, PROBLEMS, table
+
+RECRUIT_DERECRUIT = [[0.0, 0.0], [0.3, 3.5e-3], [0.6, 3.5e-3], [0.9, -1.5e-3], [1.2, -1.5e-3]]
+
+
+def _closes(run):
+    books = run.energy
+    assert books["supply"] > 0
+    assert abs(balance_residual(books)) <= 1e-6 * books["supply"]
+
+
+def test_books_close_on_figure2():
+    _closes(orv_ocp.simulate(orv_ocp.load(PROBLEMS / "figure2.toml")))
+
+
+@pytest.mark.parametrize("system", ["orv", "mvs"])
+def test_books_close_and_work_is_mechanical_on_a_mass_spring(system):
+    spools = 1 if system == "orv" else 2
+    points = [[t] + [s] * spools for t, s in RECRUIT_DERECRUIT]
+    run = orv_ocp.simulate(orv_ocp.from_dict(table(
+        system, 2, load=MASS_SPRING, simulate={"spool_points": points, "samples": 4001})),
+        rtol=1e-9, atol=1e-10)
+    _closes(run)
+    books = run.energy
+    assert books["exhaust"] > 0.05 * books["supply"]          # it did de-recruit
+    x, v = run.sample("contraction"), run.sample("velocity")
+    m, k, c, f0 = 2.0, 20000.0, 40.0, 10.0
+    kinetic = 0.5 * m * (v[-1] ** 2 - v[0] ** 2)
+    spring = 0.5 * k * (x[-1] ** 2 - x[0] ** 2) + f0 * (x[-1] - x[0])
+    damping = np.trapezoid(c * v**2, run.t)
+    mechanical = kinetic + spring + damping
+    assert abs(books["work"] - mechanical) < 2e-3 * max(abs(mechanical), 1e-3) + 1e-6
+
+
+def test_compression_book_is_the_fluids_elastic_energy():
+    # isometric: V fixed, so int P beta V dP = beta V (P1^2 - P0^2) / 2 per unit
+    run = orv_ocp.simulate(orv_ocp.from_dict(table(
+        "orv", 2, load={"kind": "isometric", "contraction": "5 mm"},
+        simulate={"spool_points": [[0.0, 0.0], [0.2, 3e-3], [0.4, 3e-3]], "samples": 201})))
+    _closes(run)
+    problem_fam = run.model.fams[0]
+    volume = float(problem_fam.volume(5e-3 / 0.2))
+    p = run.sample("pressure")
+    expected = sum(1e-9 * volume * (pk[-1] ** 2 - pk[0] ** 2) / 2 for pk in p)
+    assert run.energy["compression"] == pytest.approx(expected, rel=1e-5)
+    assert run.energy["work"] == 0.0

@@ -1,0 +1,132 @@
+"""Problem files: quantities to SI, and bad input as one-line errors that name key, value, rule."""
+
+import copy
+import math
+import tomllib
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import orv_ocp
+from orv_ocp import ProblemError
+
+from conftest import PROBLEMS, table
+
+
+def test_quantities_resolve_to_si():
+    t = table(supply={"pressure": "20 psi", "tank_pressure": 0}, fluid={"compressibility": "1e-9 1/Pa"})
+    p = orv_ocp.from_dict(t)
+    assert p.supply_pressure == pytest.approx(137_895.1, rel=1e-6)
+    assert p.compressibility == pytest.approx(1e-9)
+    assert p.fams[0].braid_angle == pytest.approx(math.radians(33))
+    assert p.valve.rated_flow == pytest.approx(38e-3 / 60)
+    assert p.valve.rated_pressure_drop == pytest.approx(70e5)
+
+
+def test_figure2_file_is_the_issue_setup():
+    p = orv_ocp.load(PROBLEMS / "figure2.toml")
+    assert (p.system, p.units, p.valve.spool, p.load.kind) == ("orv", 2, "ideal", "free")
+    assert p.simulate.duration == 4.4 and p.simulate.points[-1][1] == pytest.approx(4.4 * 2.16e-3)
+    assert 1 / p.compressibility == pytest.approx(1e9) and p.valve.lap == 0.0
+    assert p.valve.crossflow and not orv_ocp.load(PROBLEMS / "figure2_no_crossflow.toml").valve.crossflow
+
+
+def test_per_unit_fams():
+    t = table(units=2)
+    t["fam"] = [{"radius": "4 mm"}, {"radius": "6 mm"}]
+    p = orv_ocp.from_dict(t)
+    assert [f.radius for f in p.fams] == [4e-3, 6e-3] and p.fams[1].length == 0.2
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda t: t["fam"].update(braid_angle="60 deg"), "[fam] braid_angle must be above 0 deg and below 54.7 deg (got 60 deg)"),
+    (lambda t: t["fam"].update(radius="3 bar"), "[fam] radius must be a length like '4.76 mm' (got '3 bar': its unit is not a length)"),
+    (lambda t: t["fam"].update(length="-2 mm"), "[fam] length must be positive (got -0.002 m)"),
+    (lambda t: t["supply"].update(pressure="0 Pa"), "[supply] pressure must be above tank_pressure (0 MPa) (got 0 MPa)"),
+    (lambda t: t.update(units=0), "units must be at least 1 (got 0)"),
+    (lambda t: t.update(units="two"), "units must be a whole number (got 'two')"),
+    (lambda t: t["valve"].update(rated_flow="lots"), "[valve] rated_flow must be a flow like '38 L/min' (got 'lots': not a quantity)"),
+    (lambda t: t["fluid"].update(bulk_modulus="1e-9 1/Pa"), "[fluid] bulk_modulus must be a pressure"),
+    (lambda t: t["fluid"].update(bulk_modulus=1e-9), "[fluid] bulk_modulus must be between 10 kPa and 100 GPa (got 1e-15 MPa)"),
+    (lambda t: t["fam"].update(braid_angel="30 deg"), "[fam] has an unknown key 'braid_angel'"),
+    (lambda t: t.update(system="hydraulic"), "system must be one of 'orv', 'mvs' (got 'hydraulic')"),
+    (lambda t: t["supply"].update(pressure="1 MPa"), "[supply] pressure must be at most 0.7 MPa with the free load"),
+])
+def test_bad_input_names_key_value_rule(edit, message):
+    t = table()
+    edit(t)
+    with pytest.raises(ProblemError) as err:
+        orv_ocp.from_dict(t)
+    assert str(err.value).startswith(message)
+    assert "\n" not in str(err.value)
+
+
+# -- property: no mutation of a valid file escapes as anything but a ProblemError ----------------
+
+BASE = tomllib.loads((PROBLEMS / "figure2.toml").read_text())
+MASS = copy.deepcopy(BASE)
+MASS["load"] = {"kind": "mass-spring", "mass": "2 kg", "stiffness": "2000 N/m", "damping": "20 N s/m"}
+MASS["system"] = "mvs"
+del MASS["valve"]["crossflow"]
+MASS["simulate"] = {"spool_points": [[0.0, 0.0, 0.0], [1.0, 0.001, 0.002]]}
+
+
+def _paths(t, prefix=()):
+    for key, value in t.items():
+        yield prefix + (key,)
+        if isinstance(value, dict):
+            yield from _paths(value, prefix + (key,))
+
+
+NASTY = st.one_of(
+    st.none().map(lambda _: "__delete__"),
+    st.text(max_size=12),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(min_value=-10**20, max_value=10**20),
+    st.booleans(),
+    st.sampled_from(["3 bar", "-1 mm", "60 deg", "54.8 deg", "0 Pa", "1e400 Pa", "5 kg",
+                     "nan mm", "2 mm/s", "1 GPa", "10 psi", "-0.6 MPa", "0.59 MPa", "1/0",
+                     "mvs", "orv", "dynamic", "isometric", "mass-spring", "free", "1 m**3"]),
+    st.lists(st.floats(allow_nan=False, max_value=1e3, min_value=-1e3), max_size=3),
+    st.dictionaries(st.text(max_size=4), st.integers(), max_size=2),
+)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(base=st.sampled_from([BASE, MASS]), data=st.data())
+def test_mutated_problem_files_never_escape(base, data):
+    t = copy.deepcopy(base)
+    paths = list(_paths(t))
+    for _ in range(data.draw(st.integers(1, 3))):
+        path = data.draw(st.sampled_from(paths))
+        parent = t
+        for key in path[:-1]:
+            parent = parent.get(key) if isinstance(parent, dict) else None
+        if not isinstance(parent, dict):
+            continue
+        value = data.draw(NASTY)
+        if value == "__delete__":
+            parent.pop(path[-1], None)
+        else:
+            parent[path[-1]] = value
+    try:
+        problem = orv_ocp.from_dict(t)
+    except ProblemError as exc:
+        assert "\n" not in str(exc) and str(exc)
+        return
+    problem.model()     # a file that loads builds a model
+    assert problem.supply_pressure > problem.tank_pressure >= 0
+
+
+@settings(max_examples=60, deadline=None)
+@given(cut=st.integers(0, 60), junk=st.sampled_from(["", "=", "[x", "units = 3\nunits = 4", "\"", "a = [1,"]))
+def test_mangled_toml_text_is_a_problem_error(tmp_path_factory, cut, junk):
+    lines = (PROBLEMS / "figure2.toml").read_text().splitlines()
+    text = "\n".join(lines[:cut] + [junk] + lines[cut + 1:])
+    path = tmp_path_factory.mktemp("p") / "p.toml"
+    path.write_text(text)
+    try:
+        orv_ocp.load(path)
+    except ProblemError as exc:
+        assert "\n" not in str(exc)
