@@ -51,14 +51,16 @@ class Trajectory:
                 "balance_residual": balance_residual(books)}
 
     def sample(self, name: str) -> np.ndarray:
-        """A state, control or signal by name, sampled at ``t`` (1-D for single rows)."""
+        """A state, control or signal by name, sampled at ``t``: 1-D for a state, a control,
+        ``force`` and the ORV's one ``spool``; (rows, N) for per-unit and per-pair signals."""
         if name in self.model.state_names:
             return self.states[self.model.index(name)]
         if name in self.model.control_names:
             return self.controls[self.model.control_names.index(name)]
         if name in self.signals:
             value = self.signals[name]
-            return value[0] if value.shape[0] == 1 else value
+            single = name == "force" or (name == "spool" and self.model.valve.spools == 1)
+            return value[0] if single else value
         known = sorted({*self.model.state_names, *self.model.control_names, *self.signals})
         raise KeyError(f"no signal {name!r} (known: {', '.join(known)})")
 

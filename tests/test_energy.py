@@ -53,3 +53,17 @@ def test_compression_book_is_the_fluids_elastic_energy():
     expected = sum(1e-9 * volume * (pk[-1] ** 2 - pk[0] ** 2) / 2 for pk in p)
     assert run.energy["compression"] == pytest.approx(expected, rel=1e-5)
     assert run.energy["work"] == 0.0
+
+
+@pytest.mark.parametrize("system", ["orv", "mvs"])
+@pytest.mark.parametrize("units", [1, 3, 8])
+def test_books_close_for_n_units(system, units):
+    spools = 1 if system == "orv" else units
+    top = 2e-3 * units if system == "orv" else 2e-3
+    points = [[0.0] + [0.0] * spools, [0.5] + [top] * spools, [1.0] + [-top / 2] * spools]
+    run = orv_ocp.simulate(orv_ocp.from_dict(table(
+        system, units, load={"kind": "isometric", "contraction": "2 mm"},
+        simulate={"spool_points": points, "samples": 201})))
+    _closes(run)
+    assert run.sample("pressure").shape == (units, len(run.t))
+    assert run.model.parameters["supply_pressure"] == (6e5, "Pa")

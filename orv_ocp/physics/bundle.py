@@ -133,6 +133,29 @@ class BundleModel:
         self.signals = ca.Function("signals", [x, u], list(outputs.values()), ["x", "u"],
                                    list(outputs.keys()))
 
+    @property
+    def parameters(self) -> dict[str, tuple[float, str]]:
+        """Every physical parameter baked into the functions: {name: (value, SI unit)}."""
+        ports = self.valve.ports
+        out = {"supply_pressure": (self.supply_pressure, "Pa"),
+               "tank_pressure": (self.tank_pressure, "Pa"),
+               "compressibility": (self.compressibility, "1/Pa"),
+               "flow_coefficient": (ports.c_v, "m^3/s/(m Pa^0.5)"),
+               "port_width": (ports.port_width, "m"), "lap": (ports.lap, "m"),
+               "regularisation_pressure": (ports.regularisation_pressure, "Pa")}
+        units = {"braid_angle": "rad", "radius": "m", "length": "m", "dead_volume": "m^3",
+                 "max_rate": "m/s", "natural_frequency": "Hz", "damping": "1", "gain": "m",
+                 "hysteresis": "m", "hysteresis_velocity": "m/s", "contraction": "m",
+                 "mass": "kg", "stiffness": "N/m", "preload": "N"}
+        for k, fam in enumerate(self.fams):
+            for key in ("braid_angle", "radius", "length", "dead_volume"):
+                out[f"fam_{k + 1}.{key}"] = (getattr(fam, key), units[key])
+        for obj, prefix in ((self.spool, "spool"), (self.load, "load")):
+            for key, value in vars(obj).items():
+                unit = "N s/m" if (prefix, key) == ("load", "damping") else units[key]
+                out[f"{prefix}.{key}"] = (value, unit)
+        return out
+
     # -- names and vectors --------------------------------------------------------------
     @property
     def state_names(self) -> tuple[str, ...]:

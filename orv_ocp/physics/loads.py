@@ -28,7 +28,7 @@ class FreeLoad:
     """Free contraction (seed eq. 14-18): each FAM sits at its free strain eps_free(P)."""
 
     kind = "free"
-    state_names: tuple = ()
+    state_names = ()
     has_force = False
 
     def kinematics(self, fams: Sequence[TonduLopezFAM], mech, pressure) -> list[Kinematics]:
@@ -46,7 +46,7 @@ class IsometricLoad:
     contraction: float = 0.0
 
     kind = "isometric"
-    state_names: tuple = ()
+    state_names = ()
     has_force = True
 
     def kinematics(self, fams, mech, pressure) -> list[Kinematics]:
@@ -71,7 +71,7 @@ class MassSpringLoad:
     preload: float = 0.0
 
     kind = "mass-spring"
-    state_names: tuple = ("contraction", "velocity")
+    state_names = ("contraction", "velocity")
     has_force = True
 
     def kinematics(self, fams, mech, pressure) -> list[Kinematics]:
