@@ -45,4 +45,4 @@ def test_isometric_filling_matches_the_analytic_solution():
     expected = 6e5 - np.maximum(root, 0.0) ** 2
     filling = root > 50.0   # away from the end, where the regularisation matters
     assert filling.sum() > 20
-    np.testing.assert_allclose(run.sample("pressure")[filling], expected[filling], rtol=1e-5, atol=2.0)
+    np.testing.assert_allclose(run.sample("pressure")[0][filling], expected[filling], rtol=1e-5, atol=2.0)
