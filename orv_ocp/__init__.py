@@ -12,7 +12,8 @@ from .physics.bundle import BundleModel
 from .physics.energy import ENERGY_KEYS
 from .problem import Problem, from_dict, load
 from .simulate import SimulationResult, simulate
+from .solve import Solution, Solver, solve
 
-__all__ = ["BundleModel", "ENERGY_KEYS", "Problem", "ProblemError", "SimulationResult",
+__all__ = ["BundleModel", "ENERGY_KEYS", "Problem", "ProblemError", "SimulationResult", "Solution", "Solver", "solve",
            "SolveError", "from_dict", "load", "simulate"]
 __version__ = "0.1.0"

@@ -51,13 +51,36 @@ def _cmd_simulate(args) -> int:
     return EXIT_OK
 
 
+def _cmd_solve(args) -> int:
+    from .results import write_json
+    from .solve import solve
+
+    problem = _load(args.problem)
+    sol = solve(problem)
+    path = write_json(args.out / "result.json", sol.to_json())
+    if not args.no_plots:
+        sol.plot(args.out)
+    e = sol.energy_summary()
+    st = sol.stats
+    line = (f"{problem.name}: {sol.status} in {st['iterations']} iterations, IPOPT "
+            f"{st['time_s']:.2f} s; objective {sol.objective:.4g}, tracking RMSE "
+            f"{sol.tracking_rmse:.3g} N, supply {e['supply']:.4g} J, throttling "
+            f"{e['throttling']:.4g} J; replay deviation {sol.verification.get('max_deviation', float('nan')):.3g}; "
+            f"wrote {path}")
+    if not sol.success:
+        print(f"orv-ocp: solve failed: {sol.status}", file=sys.stderr)
+        return EXIT_FAILED
+    print(line)
+    return EXIT_OK
+
+
 def _load(path: str):
     from .problem import load
 
     return load(path)
 
 
-COMMANDS: dict[str, Callable] = {"simulate": _cmd_simulate}
+COMMANDS: dict[str, Callable] = {"simulate": _cmd_simulate, "solve": _cmd_solve}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,6 +92,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("problem", help="problem file (TOML)")
     sim.add_argument("--out", type=_out_dir, required=True, help="output folder")
     sim.add_argument("--no-plots", action="store_true", help="write result.json only")
+    sol = sub.add_parser("solve", help="solve a problem's [ocp] optimal control task")
+    sol.add_argument("problem", help="problem file (TOML)")
+    sol.add_argument("--out", type=_out_dir, required=True, help="output folder")
+    sol.add_argument("--no-plots", action="store_true", help="write result.json only")
     return parser
 
 

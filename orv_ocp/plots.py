@@ -103,3 +103,24 @@ def plot_run(run: Trajectory, folder: Path, title: str = "",
             plot_spool(run, folder / "spool.png", title),
             plot_mechanics(run, folder / mech, title, reference),
             plot_energy(run, folder / "energy.png", title)]
+
+
+def plot_tracking_error(run: Trajectory, reference: np.ndarray, path: Path, title: str = "") -> Path:
+    """Force error F - F_ref [N] and crossflow power [W] against time, with the recruitment
+    recruitment transitions (where a later unit's pressure crosses 2 % of supply) marked."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    ax.plot(run.t, run.signals["force"][0] - reference, "k", label="force error")
+    ax.set(xlabel="time [s]", ylabel="F - F_ref [N]", title=title)
+    ax.grid(alpha=0.3)
+    half = run.model.tank_pressure + 0.02 * (run.model.supply_pressure - run.model.tank_pressure)
+    for p in run.signals["pressure"][1:]:
+        for i in np.nonzero(np.diff(np.sign(p - half)))[0]:
+            ax.axvline(run.t[i], color="0.6", ls="--", lw=0.8)
+    cross = run.signals["power"][3]
+    if np.any(cross != 0):
+        ax2 = ax.twinx()
+        ax2.plot(run.t, cross, "C4", lw=1, label="crossflow loss")
+        ax2.set_ylabel("crossflow power [W]", color="C4")
+    ax.legend(loc="upper left")
+    return _save(fig, path)

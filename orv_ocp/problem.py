@@ -63,6 +63,7 @@ class ValveSpec:
     crossflow_gate: str
     crossflow_width: float
     regularisation_pressure: float
+    opening_smoothing: float
     spool: str
     max_spool_rate: float
     natural_frequency: float
@@ -119,6 +120,11 @@ class Problem:
     source: Path | None = field(default=None, compare=False)
 
     @property
+    def model_has_force(self) -> bool:
+        """Whether the load takes a force (isometric, mass-spring), so force can be tracked."""
+        return self.load.kind != "free"
+
+    @property
     def spools(self) -> int:
         """Number of spools: 1 for the ORV, one per unit for the MVS."""
         return 1 if self.system == "orv" else self.units
@@ -127,7 +133,8 @@ class Problem:
         """The physical model (CasADi). ``valve_overrides`` replace :class:`ValveSpec` fields,
         e.g. ``crossflow_gate="smooth"`` for an NLP."""
         v = replace(self.valve, **valve_overrides) if valve_overrides else self.valve
-        ports = Ports(v.flow_coefficient, v.port_width, v.lap, v.regularisation_pressure)
+        ports = Ports(v.flow_coefficient, v.port_width, v.lap, v.regularisation_pressure,
+                      v.opening_smoothing)
         valve = (ORV(ports, self.units, v.crossflow, v.crossflow_gate, v.crossflow_width)
                  if self.system == "orv" else MVS(ports, self.units))
         spool = (IdealSpool(v.max_spool_rate) if v.spool == "ideal" else
@@ -238,6 +245,9 @@ def _valve(v: Section, system: str, units: int) -> ValveSpec:
         crossflow_gate=gate,
         crossflow_width=v.positive("crossflow_width", "length"),
         regularisation_pressure=v.positive("regularisation_pressure", "pressure"),
+        opening_smoothing=v.quantity("opening_smoothing", "length", 0.0,
+                                     rule=lambda e: 0 <= e <= 0.25 * width,
+                                     rule_text="between 0 and a quarter of port_width"),
         spool=spool,
         max_spool_rate=v.positive("max_spool_rate", "velocity"),
         natural_frequency=v.positive("natural_frequency", "frequency"),

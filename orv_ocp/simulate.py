@@ -37,7 +37,10 @@ def affine_integrator(model: BundleModel, grid: np.ndarray, *, rtol: float = 1e-
     u = c[:nu] + c[nu:] * t
     dae = {"x": z, "u": c, "t": t, "ode": model.ode(x, u) / scale,
            "quad": model.signals(x=x, u=u)["power"]}
-    opts = {"abstol": atol, "reltol": rtol, "quad_err_con": True, "max_num_steps": 200000}
+    # BDF of order <= 2 is A-stable: the hydraulic spring of a closed FAM on a mass is a stiff,
+    # lightly damped oscillation, on which BDF3-5 fail their error tests.
+    opts = {"abstol": atol, "reltol": rtol, "quad_err_con": True, "max_num_steps": 500000,
+            "max_order": 2}
     return ca.integrator("plant", "cvodes", dae, float(grid[0]), [float(g) for g in grid], opts)
 
 
@@ -131,3 +134,19 @@ def prescribed_controls(model: BundleModel, points: np.ndarray, grid: np.ndarray
             coeffs[nu:, k] = slope / gain
     coeffs[:, 0] = coeffs[:, 1] if len(grid) > 1 else 0.0
     return coeffs
+
+
+def replay(model: BundleModel, x0: np.ndarray, t_grid: np.ndarray, controls: np.ndarray,
+           times: np.ndarray, *, rtol: float = 1e-8, atol: float = 1e-9):
+    """Play piecewise-constant ``controls`` (nu, N) [SI] on ``t_grid`` (N + 1 times) into the
+    plant from ``x0``; sample at ``times`` (sorted, within the grid, containing every grid
+    point). Returns states (nx, len(times)) and the energy books there (7, len(times))."""
+    nu = len(model.controls)
+    times = np.asarray(times, float)
+    coeffs = np.zeros((2 * nu, len(times)))
+    for i in range(1, len(times)):
+        mid = 0.5 * (times[i - 1] + times[i])
+        k = min(max(np.searchsorted(t_grid, mid) - 1, 0), controls.shape[1] - 1)
+        coeffs[:nu, i] = controls[:, k]
+    coeffs[:, 0] = coeffs[:, 1] if len(times) > 1 else 0.0
+    return integrate(model, x0, times, coeffs, rtol=rtol, atol=atol)

@@ -68,7 +68,7 @@ class BundleModel:
                        for name in spool.states_per_spool]
         states += [Variable(f"pressure_{k + 1}", "Pa", supply_pressure) for k in range(n)]
         length = max(f.length for f in fams)
-        mech_scale = {"contraction": 0.1 * length, "velocity": length}
+        mech_scale = {"contraction": 0.05 * length, "velocity": 0.5 * length}
         states += [Variable(name, UNITS_OF[name], mech_scale[name]) for name in load.state_names]
         ctrl_scale = spool.max_rate if isinstance(spool, IdealSpool) else 1.0
         controls = [Variable(spool.control_name + ("" if valve.spools == 1 else f"_{j + 1}"),

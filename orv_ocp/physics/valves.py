@@ -14,9 +14,22 @@ import casadi as ca
 from .orifice import orifice_flow
 
 
-def clamp_opening(z, width: float):
-    """Port opening [m]: ``clamp(z, 0, width)`` for a spool overlap ``z`` [m]."""
-    return ca.fmin(ca.fmax(z, 0.0), width)
+def smooth_ramp(z, smoothing: float):
+    """max(z, 0), rounded over [0, smoothing] [m] by a parabola: exactly 0 for z <= 0 (a closed
+    port does not leak), z - smoothing/2 beyond, continuously differentiable."""
+    if smoothing <= 0.0:
+        return ca.fmax(z, 0.0)
+    return ca.if_else(z <= 0.0, 0.0,
+                      ca.if_else(z < smoothing, z * z / (2.0 * smoothing), z - 0.5 * smoothing))
+
+
+def clamp_opening(z, width: float, smoothing: float = 0.0):
+    """Port opening [m]: ``clamp(z, 0, width)`` for a spool overlap ``z`` [m]; with
+    ``smoothing`` > 0 [m] its two corners are rounded (C1) for NLPs, still exactly 0 when closed
+    and exactly ``width`` when fully open."""
+    if smoothing <= 0.0:
+        return ca.fmin(ca.fmax(z, 0.0), width)
+    return smooth_ramp(z, smoothing) - smooth_ramp(z - width, smoothing)
 
 
 def crossflow_gate(opening, kind: str, width: float):
@@ -35,12 +48,14 @@ def crossflow_gate(opening, kind: str, width: float):
 class Ports:
     """What every valve shares: flow coefficient ``c_v`` [m^3/s/(m sqrt(Pa))], ``port_width``
     w [m], ``lap`` [m] >= 0 (overlap: a deadband of ``lap`` around each switch point) and the
-    orifice law's ``regularisation_pressure`` dp_r [Pa]."""
+    orifice law's ``regularisation_pressure`` dp_r [Pa]; ``opening_smoothing`` [m] rounds the
+    openings' corners (0: exact clamp)."""
 
     c_v: float
     port_width: float
     lap: float
     regularisation_pressure: float
+    opening_smoothing: float = 0.0
 
     def flow(self, opening, dp):
         """Orifice flow [m^3/s] through an opening [m] of this valve under a drop dp [Pa]."""
@@ -50,8 +65,8 @@ class Ports:
         """(to supply, to tank) openings [m] for a spool displacement ``overlap`` [m] from the
         port's switch point: positive opens to supply, negative to tank, with the lap."""
         half_lap = 0.5 * self.lap
-        return (clamp_opening(overlap - half_lap, self.port_width),
-                clamp_opening(-overlap - half_lap, self.port_width))
+        w, eps = self.port_width, self.opening_smoothing
+        return (clamp_opening(overlap - half_lap, w, eps), clamp_opening(-overlap - half_lap, w, eps))
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,121 @@
+"""Initial guesses for the OCP: a feedforward from the static inverse of the force map,
+simulated into a consistent trajectory.
+
+Why: a fully pressurised unit with its supply port open has no gradient with respect to the
+spool (no pressure drop, no flow change), so IPOPT started from a constant guess can stall far
+from the optimum. The feedforward recruits units in order, holds the partial unit's pressure at
+its static target with a fast pressure loop on the spool, and is integrated by CVODES; the
+closed-loop trajectory (a solution of the plant's ODE under that law) is the state guess, and
+the spool motion per interval the control guess.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from .physics.spool import IdealSpool
+from .statics import hold
+from .tasks import Task
+from .transcription import CollocationNLP
+
+PRESSURE_GAIN = 5.0       # full port opening for a 20 % (of supply) pressure error
+SPOOL_TIME = 5e-3         # s, how fast the ideal spool follows its target in the loop
+
+
+def feedforward_guess(task: Task, nlp: CollocationNLP) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(X at the grid (nx, N+1), U (nu, N), X at the collocation points (nx, N, d)), SI."""
+    model = task.model
+    t_grid, t_col = nlp.t_grid, nlp.t_colloc
+    times = np.union1d(t_grid, t_col.ravel())
+    targets = _targets(task, times)
+    states = _closed_loop(task, times, targets)
+    U = _controls(task, nlp, times, states, targets)
+    X, Xc = _arrange(states, times, t_grid, t_col)
+    if isinstance(model.spool, IdealSpool):
+        # the spool moves at U_k over interval k: put it on that line exactly
+        per = len(model.spool.states_per_spool)
+        for j in range(model.valve.spools):
+            row = j * per
+            X[row] = X[row, 0] + np.concatenate([[0.0], np.cumsum(U[j] * nlp.h)])
+            Xc[row] = X[row, :-1, None] + U[j][:, None] * (t_col - t_grid[:-1, None])
+    return X, U, Xc
+
+
+def _arrange(states, times, t_grid, t_col):
+    idx = {t: i for i, t in enumerate(times)}
+    X = states[:, [idx[t] for t in t_grid]]
+    Xc = np.stack([states[:, [idx[t] for t in t_col[:, j]]] for j in range(t_col.shape[1])], axis=2)
+    return X, Xc
+
+
+def _targets(task: Task, times: np.ndarray) -> np.ndarray:
+    """Per time: [spool base positions (spools), target pressures (n), partial one-hot (n)]."""
+    model = task.model
+    n, spools = model.units, model.valve.spools
+    out = np.zeros((spools + 2 * n, len(times)))
+    for i, t in enumerate(times):
+        st = hold(model, float(task.reference_at(t)), strict=False)
+        if model.system == "orv":
+            out[0, i] = model.valve.switch_point(st.partial)
+        out[spools:spools + n, i] = st.pressure
+        out[spools + n + st.partial, i] = 1.0
+    return out
+
+
+def _law(task: Task, x, r):
+    """The feedforward's control law u(x, targets) as a CasADi expression."""
+    model = task.model
+    n, spools = model.units, model.valve.spools
+    ps = model.supply_pressure
+    w = model.valve.ports.port_width
+    per = len(model.spool.states_per_spool)
+    pressure = [x[spools * per + k] for k in range(n)]
+    base, target, onehot = r[:spools], r[spools:spools + n], r[spools + n:]
+    if model.system == "orv":
+        err = sum(onehot[k] * (target[k] - pressure[k]) for k in range(n)) / ps
+        wanted = [base[0] + w * ca.tanh(PRESSURE_GAIN * err)]
+    else:
+        wanted = [w * ca.tanh(PRESSURE_GAIN * (target[k] - pressure[k]) / ps) for k in range(n)]
+    spool = [x[j * per] for j in range(spools)]
+    if isinstance(model.spool, IdealSpool):
+        vmax = model.spool.max_rate
+        return ca.vertcat(*[vmax * ca.tanh((wanted[j] - spool[j]) / (SPOOL_TIME * vmax))
+                            for j in range(spools)])
+    bound = task.settings.command_bound
+    return ca.vertcat(*[ca.fmin(ca.fmax(wanted[j] / model.spool.gain, -bound), bound)
+                        for j in range(spools)])
+
+
+def _closed_loop(task: Task, times: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    model = task.model
+    z = ca.SX.sym("z", len(model.states))
+    r = ca.SX.sym("r", targets.shape[0])
+    scale = ca.DM(model.state_scale)
+    x = z * scale
+    dae = {"x": z, "u": r, "ode": model.ode(x, _law(task, x, r)) / scale}
+    F = ca.integrator("feedforward", "cvodes", dae, float(times[0]), [float(t) for t in times],
+                      {"abstol": 1e-6, "reltol": 1e-4, "max_num_steps": 500000, "max_order": 2})
+    out = F(x0=task.x0 / model.state_scale, u=targets)
+    return np.array(out["xf"]) * model.state_scale[:, None]
+
+
+def _controls(task, nlp, times, states, targets) -> np.ndarray:
+    model = task.model
+    N = len(nlp.t_grid) - 1
+    nu = len(model.controls)
+    U = np.zeros((nu, N))
+    idx = {t: i for i, t in enumerate(times)}
+    if isinstance(model.spool, IdealSpool):
+        per = len(model.spool.states_per_spool)
+        for k in range(N):
+            a, b = idx[nlp.t_grid[k]], idx[nlp.t_grid[k + 1]]
+            U[:, k] = (states[::per, b][:nu] - states[::per, a][:nu]) / nlp.h[k]
+        lim = model.spool.max_rate
+        return np.clip(U, -lim, lim)
+    x, r = ca.SX.sym("x", len(model.states)), ca.SX.sym("r", targets.shape[0])
+    law = ca.Function("law", [x, r], [_law(task, x, r)])
+    for k in range(N):
+        cols = [idx[t] for t in nlp.t_colloc[k]]
+        U[:, k] = np.mean([np.array(law(states[:, c], targets[:, c])).ravel() for c in cols], axis=0)
+    return U

@@ -1,0 +1,123 @@
+"""Force references F_ref(t) [N]: sine, steps, or a CSV file of (t, force) rows."""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .checks import Section
+from .errors import ProblemError
+
+
+@dataclass(frozen=True)
+class Sine:
+    """``mean + amplitude sin(2 pi frequency t + phase)``: N, N, Hz, rad."""
+
+    mean: float
+    amplitude: float
+    frequency: float
+    phase: float = 0.0
+
+    def __call__(self, t):
+        return self.mean + self.amplitude * np.sin(2 * math.pi * self.frequency * np.asarray(t) + self.phase)
+
+
+@dataclass(frozen=True)
+class Steps:
+    """Steps to ``values[i]`` [N] starting at ``times[i]`` [s] (``values[0]`` before), each a
+    smooth (raised-cosine) rise over ``rise_time`` [s]; 0 gives true discontinuities, which no
+    bundle can follow (its force is the spring's and the mass's) and which no grid resolves."""
+
+    times: tuple[float, ...]
+    values: tuple[float, ...]
+    rise_time: float = 0.05
+
+    def __call__(self, t):
+        t = np.asarray(t, dtype=float)
+        out = np.full(t.shape, self.values[0], dtype=float)
+        for t_i, before, after in zip(self.times[1:], self.values, self.values[1:]):
+            if self.rise_time > 0:
+                f = np.clip((t - t_i) / self.rise_time, 0.0, 1.0)
+                out += (after - before) * 0.5 * (1.0 - np.cos(np.pi * f))
+            else:
+                out += (after - before) * (t >= t_i)
+        return out
+
+
+@dataclass(frozen=True)
+class Table:
+    """Linear interpolation in (t [s], force [N]) samples, held constant beyond them."""
+
+    t: tuple[float, ...]
+    force: tuple[float, ...]
+
+    def __call__(self, t):
+        return np.interp(np.asarray(t, float), self.t, self.force)
+
+
+Reference = Sine | Steps | Table
+
+
+def peak(ref: Reference, horizon: float) -> float:
+    """Largest |F_ref| [N] on [0, horizon] (sampled finely)."""
+    return float(np.max(np.abs(ref(np.linspace(0.0, horizon, 2001)))))
+
+
+def parse_reference(value, base: Path | None) -> Reference:
+    """The ``[ocp] reference`` table: ``kind`` = "sine" | "steps" | "csv"."""
+    sec = Section("ocp.reference", value)
+    kind = sec.choice("kind", ("sine", "steps", "csv"))
+    if kind == "sine":
+        ref = Sine(sec.quantity("mean", "force"), sec.quantity("amplitude", "force"),
+                   sec.nonnegative("frequency", "frequency"), sec.quantity("phase", "angle", 0.0))
+    elif kind == "steps":
+        times, values = sec.raw("times"), sec.raw("values")
+        if not isinstance(times, list) or not isinstance(values, list) or not times \
+                or len(times) != len(values):
+            raise ProblemError("[ocp.reference] times and values must be lists of equal, "
+                               f"non-zero length (got {times!r} and {values!r})")
+        ts = [Section("ocp.reference", {"times": t}).quantity("times", "time") for t in times]
+        vs = [Section("ocp.reference", {"values": v}).quantity("values", "force") for v in values]
+        if any(b <= a for a, b in zip(ts, ts[1:])):
+            raise ProblemError(f"[ocp.reference] times must increase (got {times!r})")
+        rise = sec.nonnegative("rise_time", "time", 0.05)
+        if any(b - a < rise for a, b in zip(ts, ts[1:])):
+            raise ProblemError(f"[ocp.reference] rise_time must be shorter than the gaps between "
+                               f"times (got {rise:g} s)")
+        ref = Steps(tuple(ts), tuple(vs), rise)
+    else:
+        ref = _read_csv(sec.text("path"), base)
+    sec.done()
+    return ref
+
+
+def _read_csv(path_text: str, base: Path | None) -> Table:
+    path = Path(path_text)
+    if not path.is_absolute() and base is not None:
+        path = base / path
+    try:
+        rows = list(csv.reader(path.read_text().splitlines()))
+    except OSError as exc:
+        raise ProblemError(f"[ocp.reference] path {path_text!r} cannot be read ({exc.strerror})") from None
+    data = []
+    for i, row in enumerate(rows):
+        if not row or row[0].lstrip().startswith("#"):
+            continue
+        try:
+            t, f = float(row[0]), float(row[1])
+        except (ValueError, IndexError):
+            if i == 0:
+                continue   # a header
+            raise ProblemError(f"[ocp.reference] {path_text!r} line {i + 1} must be 't, force' "
+                               f"numbers in s and N (got {','.join(row)!r})") from None
+        if not (math.isfinite(t) and math.isfinite(f)):
+            raise ProblemError(f"[ocp.reference] {path_text!r} line {i + 1} must be finite")
+        data.append((t, f))
+    if len(data) < 2 or any(b[0] <= a[0] for a, b in zip(data, data[1:])):
+        raise ProblemError(f"[ocp.reference] {path_text!r} must hold at least 2 rows with "
+                           "increasing times")
+    return Table(tuple(d[0] for d in data), tuple(d[1] for d in data))

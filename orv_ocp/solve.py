@@ -1,0 +1,261 @@
+"""Solve a task's collocation NLP with IPOPT, verify it by replay, report it honestly.
+
+The IPOPT options live here and only here. Every solution is replayed: its piecewise-constant
+controls go into the adaptive integrator (CVODES) from the same initial state, and the largest
+scaled state deviation from the collocation solution is reported; above the tolerance the
+solution is *unverified* and ``success`` is false, whatever IPOPT said.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .errors import ProblemError
+from .feedforward import feedforward_guess
+from .physics.energy import ENERGY_KEYS
+from .problem import Problem, load
+from .simulate import replay
+from .tasks import Task, build_task
+from .trajectory import Trajectory
+from .transcription import CollocationNLP
+
+IPOPT_DEFAULTS: dict[str, Any] = {
+    "tol": 1e-8, "acceptable_tol": 1e-6, "acceptable_iter": 10, "max_iter": 500,
+    "mu_strategy": "adaptive", "linear_solver": "mumps", "print_level": 0, "sb": "yes",
+}
+WARM_OPTIONS: dict[str, Any] = {
+    "warm_start_init_point": "yes", "mu_init": 1e-5, "warm_start_bound_push": 1e-9,
+    "warm_start_slack_bound_push": 1e-9, "warm_start_mult_bound_push": 1e-9,
+}
+SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+@dataclass
+class Solution(Trajectory):
+    """An optimal control solution sampled at every grid and collocation point.
+
+    ``status``: IPOPT's return status, or why the result is unverified; ``success``: IPOPT
+    succeeded *and* the replay agreed. ``force_ref`` [N] at ``t``; ``objective`` the NLP's
+    value; ``stats``: iterations and times; ``verification``: the replay's findings.
+    """
+
+    task: Task | None = None
+    nlp: CollocationNLP | None = None
+    status: str = ""
+    success: bool = False
+    objective: float = float("nan")
+    stats: dict = field(default_factory=dict)
+    verification: dict = field(default_factory=dict)
+    primal: np.ndarray | None = None
+    dual_x: np.ndarray | None = None
+    dual_g: np.ndarray | None = None
+    force_ref: np.ndarray | None = None
+    tracking_rmse: float = float("nan")
+    controls_grid: np.ndarray | None = None
+
+    def warm_start(self) -> dict:
+        """Primal and dual values, for ``solve(..., warm_start=solution.warm_start())``."""
+        return {"x0": self.primal, "lam_x0": self.dual_x, "lam_g0": self.dual_g}
+
+    def plot(self, folder: str | Path) -> list[Path]:
+        """force.png (with the reference), spool.png, pressure.png, energy.png, error.png."""
+        from .plots import plot_run, plot_tracking_error
+
+        folder = Path(folder)
+        title = f"{self.task.problem.name} ({self.task.problem.system})"
+        return plot_run(self, folder, title, self.force_ref) + [
+            plot_tracking_error(self, self.force_ref, folder / "error.png", title)]
+
+    def to_json(self) -> dict:
+        """The result file (FORMAT.md) of an ``orv-ocp solve``."""
+        p, s = self.task.problem, self.task.settings
+        return {
+            "problem": p.name, "system": p.system, "units": p.units, "command": "solve",
+            "status": self.status, "success": self.success,
+            **self.trajectories(),
+            "force_ref": self.force_ref.tolist(),
+            "objective": self.objective,
+            "objective_kind": s.objective,
+            "tracking_rmse": self.tracking_rmse,
+            "grid": {"t": self.nlp.t_grid.tolist(), "intervals": s.intervals,
+                     "degree": s.degree, "scheme": s.scheme},
+            "controls_grid": {name: self.controls_grid[i].tolist()
+                              for i, name in enumerate(self.model.control_names)},
+            "energy": self.energy,
+            "energy_summary": self.energy_summary(),
+            "solver": {"name": "ipopt", **self.stats},
+            "verification": self.verification,
+            "parameters": {**p.parameters(), "ocp": _settings_json(s)},
+        }
+
+
+def _settings_json(s) -> dict:
+    out = {k: v for k, v in vars(s).items() if k != "reference"}
+    out["reference"] = {"kind": type(s.reference).__name__.lower(), **vars(s.reference)}
+    return out
+
+
+class Solver:
+    """A task's NLP and IPOPT, built once and solved many times (warm starts, new initial
+    states or references: both are NLP parameters, so nothing is rebuilt)."""
+
+    def __init__(self, task: Task, *, options: dict | None = None):
+        self.task = task
+        start = time.perf_counter()
+        self.nlp = task.method().transcribe(task.ocp)
+        self.options = {**IPOPT_DEFAULTS, **task.settings.solver, **(options or {})}
+        self._solvers: dict[bool, ca.Function] = {}
+        self._solver(False)
+        self.build_time = time.perf_counter() - start
+
+    def _solver(self, warm: bool) -> ca.Function:
+        if warm not in self._solvers:
+            ipopt = {**self.options, **(WARM_OPTIONS if warm else {})}
+            opts = {"expand": True, "print_time": False, "ipopt": ipopt, "error_on_fail": False}
+            try:
+                self._solvers[warm] = ca.nlpsol("orv_ocp", "ipopt", self.nlp.nlp, opts)
+            except RuntimeError as exc:
+                raise ProblemError(f"[ocp] solver options rejected by IPOPT: "
+                                   f"{str(exc).strip().splitlines()[-1]}") from None
+        return self._solvers[warm]
+
+    def reference_samples(self) -> tuple[np.ndarray, np.ndarray]:
+        """F_ref at the collocation points (1, N, d) and at t_1..t_N (1, N)."""
+        ref = self.task.reference_at
+        return ref(self.nlp.t_colloc)[None], ref(self.nlp.t_grid[1:])[None]
+
+    def initial_guess(self) -> tuple[np.ndarray, float]:
+        """The feedforward guess (decision vector) and the time it took [s]."""
+        start = time.perf_counter()
+        if self.task.settings.feedforward:
+            X, U, Xc = feedforward_guess(self.task, self.nlp)
+        else:
+            N, d = self.nlp.layout.intervals, self.nlp.layout.degree
+            X = np.tile(self.task.x0[:, None], N + 1)
+            Xc = np.tile(self.task.x0[:, None, None], (1, N, d))
+            U = np.zeros((self.task.ocp.nu, N))
+        return self.nlp.pack(X, U, Xc), time.perf_counter() - start
+
+    def solve(self, *, warm_start: dict | None = None, x0: np.ndarray | None = None,
+              u_prev: np.ndarray | None = None, verify: bool = True) -> Solution:
+        """Solve from the task's initial state (or ``x0``, SI); ``warm_start`` from
+        :meth:`Solution.warm_start`; ``u_prev``: the control before t = 0 (for the rate term)."""
+        task, nlp = self.task, self.nlp
+        x0 = task.x0 if x0 is None else np.asarray(x0, float)
+        u_prev = np.zeros(task.ocp.nu) if u_prev is None else np.asarray(u_prev, float)
+        rc, rg = self.reference_samples()
+        p = nlp.parameters(x0, u_prev, rc, rg)
+        guess_time = 0.0
+        if warm_start is not None:
+            args = {k: v for k, v in warm_start.items() if v is not None}
+        else:
+            w0, guess_time = self.initial_guess()
+            args = {"x0": w0}
+        solver = self._solver(warm_start is not None)
+        start = time.perf_counter()
+        out = solver(p=p, lbx=nlp.lbw, ubx=nlp.ubw, lbg=nlp.lbg, ubg=nlp.ubg, **args)
+        wall = time.perf_counter() - start
+        st = solver.stats()
+        return self._solution(out, st, p, x0, wall, guess_time, verify)
+
+    def _solution(self, out, st, p, x0, wall, guess_time, verify) -> Solution:
+        task, nlp = self.task, self.nlp
+        model = task.model
+        w = np.array(out["x"]).ravel()
+        X, U, Xc = nlp.unpack(w)
+        times, states, controls = _samples(nlp, X, U, Xc)
+        terms = np.array(nlp.objective_terms(w, p)).ravel()
+        books = dict(zip(ENERGY_KEYS, terms[1:]))
+        energy_t = _energy_at(nlp, model, X, U, Xc, times, books)
+        status = st.get("return_status", "unknown")
+        ok = bool(st.get("success", False)) or status in SUCCESS
+        t_fun = sum(st.get(f"t_wall_{k}", 0.0) for k in
+                    ("nlp_f", "nlp_g", "nlp_grad", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l"))
+        stats = {"iterations": int(st.get("iter_count", -1)), "time_s": wall,
+                 "return_status": status, "build_time_s": self.build_time,
+                 "guess_time_s": guess_time,
+                 "function_time_s": t_fun, "t_wall_total": st.get("t_wall_total", wall),
+                 "options": self.options}
+        sol = Solution(model=model, t=times, states=states, controls=controls, energy_t=energy_t,
+                       task=task, nlp=nlp, status=status, success=ok,
+                       objective=float(out["f"]), stats=stats, primal=w,
+                       dual_x=np.array(out["lam_x"]).ravel(), dual_g=np.array(out["lam_g"]).ravel(),
+                       force_ref=task.reference_at(times),
+                       tracking_rmse=float(np.sqrt(max(terms[0], 0.0))), controls_grid=U)
+        if verify:
+            sol.verification = verify_by_replay(sol, x0)
+            if ok and not sol.verification["passed"]:
+                sol.success = False
+                v = sol.verification
+                sol.status = (f"unverified: {status}, but the replay deviates by "
+                              f"{v['max_deviation']:.3g} (scaled) in {v['worst_state']} at "
+                              f"t = {v['worst_time']:.4g} s, above the tolerance {v['tolerance']:g}")
+        return sol
+
+
+def verify_by_replay(sol: Solution, x0: np.ndarray) -> dict:
+    """Replay the solution's controls through CVODES; compare states at every sample."""
+    task, model = sol.task, sol.model
+    start = time.perf_counter()
+    try:
+        states, books = replay(model, x0, sol.nlp.t_grid, sol.controls_grid, sol.t)
+    except Exception as exc:   # an integrator failure is a finding, not a crash
+        return {"passed": False, "reason": str(exc), "tolerance": task.settings.verify_tolerance,
+                "max_deviation": float("inf"), "worst_state": "", "worst_time": float("nan")}
+    dev = np.abs(states - sol.states) / model.state_scale[:, None]
+    i, j = np.unravel_index(np.argmax(dev), dev.shape)
+    replay_books = {k: float(books[n, -1]) for n, k in enumerate(ENERGY_KEYS)}
+    supply = max(abs(sol.energy["supply"]), 1e-12)
+    return {
+        "passed": bool(dev.max() <= task.settings.verify_tolerance),
+        "tolerance": task.settings.verify_tolerance,
+        "max_deviation": float(dev.max()),
+        "worst_state": model.state_names[i], "worst_time": float(sol.t[j]),
+        "integrator": "cvodes", "time_s": time.perf_counter() - start,
+        "energy": replay_books,
+        "supply_energy_difference": (replay_books["supply"] - sol.energy["supply"]) / supply,
+    }
+
+
+def _samples(nlp: CollocationNLP, X, U, Xc):
+    """Every grid and collocation time, with the states there and the control in force."""
+    N, d = nlp.layout.intervals, nlp.layout.degree
+    times, cols, ctrl = [nlp.t_grid[0]], [X[:, 0]], [U[:, 0]]
+    for k in range(N):
+        for j in range(d):
+            t = nlp.t_colloc[k, j]
+            if np.isclose(t, nlp.t_grid[k + 1]):
+                continue
+            times.append(t); cols.append(Xc[:, k, j]); ctrl.append(U[:, k])
+        times.append(nlp.t_grid[k + 1]); cols.append(X[:, k + 1])
+        ctrl.append(U[:, min(k + 1, N - 1)])
+    return np.array(times), np.array(cols).T, np.array(ctrl).T
+
+
+def _energy_at(nlp, model, X, U, Xc, times, books) -> dict:
+    """Energy books accumulated to every sample: exact (collocation quadrature) at the grid
+    points, interpolated between them; the totals are the NLP's own quadratures."""
+    N, d = nlp.layout.intervals, nlp.layout.degree
+    B = nlp.quadrature_weights
+    points = np.concatenate([Xc[:, k, :] for k in range(N)], axis=1)      # interval-major
+    power = model.signals.map(N * d)(x=points, u=np.repeat(U, d, axis=1))["power"]
+    power = np.array(power).reshape(len(ENERGY_KEYS), N, d)
+    per = (power * B[None, None, :]).sum(axis=2) * nlp.h[None, :]
+    cum = np.concatenate([np.zeros((len(ENERGY_KEYS), 1)), np.cumsum(per, axis=1)], axis=1)
+    return {k: np.interp(times, nlp.t_grid, cum[i]) for i, k in enumerate(ENERGY_KEYS)}
+
+
+def solve(problem: Problem | str | Path, *, warm_start: dict | None = None,
+          options: dict | None = None, settings=None) -> Solution:
+    """Solve a problem's ``[ocp]`` task. ``warm_start``: ``earlier.warm_start()``;
+    ``options``: IPOPT options over the defaults; ``settings``: an
+    :class:`~orv_ocp.tasks.OCPSettings` instead of the file's ``[ocp]``."""
+    if not isinstance(problem, Problem):
+        problem = load(problem)
+    return Solver(build_task(problem, settings), options=options).solve(warm_start=warm_start)

@@ -1,0 +1,79 @@
+"""The static inverse of the force map: which pressures hold a bundle force, recruiting in order.
+
+At rest a force F is held by units recruited in order 1, 2, ...: the first ones at supply
+pressure, the next one partly pressurised, the rest at tank pressure. For the ORV that is also
+the only static state its one spool can hold: the spool sits at the partial unit's switch point
+(its port closed, the earlier ports open to supply, the later ones to tank).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ProblemError
+from .physics.bundle import BundleModel
+from .physics.loads import IsometricLoad, MassSpringLoad
+
+
+@dataclass(frozen=True)
+class StaticState:
+    """Pressures [Pa] holding a force, the partial unit's index and the contraction [m]."""
+
+    pressure: np.ndarray
+    partial: int
+    contraction: float
+
+
+def load_contraction(model: BundleModel, force: float) -> float:
+    """Contraction [m] at which the load balances a bundle force [N] at rest."""
+    load = model.load
+    if isinstance(load, IsometricLoad):
+        return load.contraction
+    if isinstance(load, MassSpringLoad) and load.stiffness > 0:
+        return (force - load.preload) / load.stiffness
+    return 0.0
+
+
+def hold(model: BundleModel, force: float, *, strict: bool = True) -> StaticState:
+    """Pressures that hold bundle ``force`` [N] at rest, units recruited in order.
+
+    ``strict``: refuse a force outside the bundle's static reach (else clip to it).
+    """
+    x = load_contraction(model, force)
+    grads = np.array([float(f.volume_gradient(x / f.length)) for f in model.fams])
+    ps, pt = model.supply_pressure, model.tank_pressure
+    if np.any(grads <= 0):
+        raise ProblemError(f"[ocp] reference force {force:.4g} N needs a contraction of "
+                           f"{x * 1e3:.4g} mm, where the FAMs give no force")
+    lo, hi = pt * grads.sum(), ps * grads.sum()
+    if strict and not lo - 1e-9 <= force <= hi + 1e-9:
+        raise ProblemError(f"[ocp] reference force {force:.4g} N must be within the bundle's "
+                           f"static reach {lo:.4g} to {hi:.4g} N at that contraction")
+    pressure = np.full(len(grads), pt)
+    need = min(max(force, lo), hi) - lo
+    partial = len(grads) - 1
+    for k, g in enumerate(grads):
+        add = min(need, (ps - pt) * g)
+        pressure[k] = pt + add / g
+        need -= add
+        if pressure[k] < ps - 1e-9 * ps:
+            partial = k
+            break
+    return StaticState(pressure, partial, x)
+
+
+def holding_spools(model: BundleModel, state: StaticState) -> list[float]:
+    """Spool positions [m] that hold ``state`` with every valve closed on the partial unit:
+    the ORV at the partial unit's switch point; each MVS valve at 0."""
+    if model.system == "orv":
+        return [model.valve.switch_point(state.partial)]
+    return [0.0] * model.valve.spools
+
+
+def rest_state(model: BundleModel, state: StaticState) -> np.ndarray:
+    """The full state vector [SI] of a static state (spools still, the load at rest)."""
+    spools = holding_spools(model, state)
+    return model.state_vector(spool=spools, pressure=state.pressure,
+                              contraction=model.rest_contraction(state.pressure))

@@ -1,0 +1,231 @@
+"""Tasks: a bundle model and an ``[ocp]`` table become an optimal control problem.
+
+``force-tracking``:  minimise  (1/T) int ((F - F_ref) / F_scale)^2 dt
+                               + energy_weight * E_supply + rate_weight * sum_k |du_k / u_scale|^2
+``min-energy``:      minimise  E_supply / E_scale + rate_weight * sum_k |du_k / u_scale|^2
+                     subject to |F - F_ref| <= tolerance at every grid point after t = 0.
+Both: optional ``end`` targets on named states, bounds on spool stroke, spool velocity or
+command, and pressures. E_scale = P_s * sum_k V_k(0), the energy to fill the bundle once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .checks import Section
+from .errors import ProblemError
+from .physics.bundle import BundleModel
+from .physics.energy import ENERGY_KEYS
+from .physics.spool import IdealSpool
+from .problem import Problem
+from .reference import Reference, parse_reference, peak
+from .statics import hold, rest_state
+from .transcription import SCHEMES, DirectCollocation, OptimalControlProblem
+
+OBJECTIVES = ("force-tracking", "min-energy")
+STATE_DIMENSION = {"m": "length", "m/s": "velocity", "Pa": "pressure"}
+
+
+@dataclass(frozen=True)
+class OCPSettings:
+    """The validated ``[ocp]`` table, SI units."""
+
+    objective: str
+    horizon: float
+    intervals: int
+    degree: int
+    scheme: str
+    grid: tuple[float, ...] | None
+    reference: Reference
+    force_scale: float
+    energy_weight: float
+    rate_weight: float
+    tolerance: float
+    initial: str
+    end: dict[str, float]
+    pressure_min: float | None
+    pressure_max: float | None
+    command_bound: float
+    crossflow_gate: str
+    crossflow_width: float
+    opening_smoothing: float
+    verify_tolerance: float
+    feedforward: bool
+    solver: dict[str, Any] = field(default_factory=dict)
+
+
+def parse_settings(problem: Problem, table: dict | None = None) -> OCPSettings:
+    """Read ``[ocp]`` (or ``table``) of a problem. Raises ProblemError naming the key."""
+    raw = problem.raw.get("ocp") if table is None else table
+    if raw is None:
+        raise ProblemError("[ocp] is required to solve (missing)")
+    sec = Section("ocp", raw)
+    objective = sec.choice("objective", OBJECTIVES)
+    horizon = sec.positive("horizon", "time")
+    intervals = sec.integer("intervals", 100, minimum=1, maximum=100_000)
+    degree = sec.integer("degree", 3, minimum=1, maximum=9)
+    scheme = sec.choice("scheme", SCHEMES, "radau")
+    grid = None
+    if sec.has("grid"):
+        rows = sec.raw("grid")
+        if not isinstance(rows, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in rows):
+            raise ProblemError(f"[ocp] grid must be a list of times in s (got {rows!r})")
+        grid = tuple(float(v) for v in rows)
+        if len(grid) != intervals + 1 and not sec.has("intervals"):
+            intervals = len(grid) - 1
+        DirectCollocation(intervals=intervals, degree=degree, scheme=scheme,
+                          grid=np.array(grid)).time_grid(horizon)
+    if not problem.fams or not problem.model_has_force:
+        raise ProblemError(f"[ocp] objective {objective} needs a load with a force: isometric "
+                           f"or mass-spring (got [load] kind = {problem.load.kind!r})")
+    base = problem.source.parent if problem.source else None
+    reference = parse_reference(sec.raw("reference"), base)
+    ref_peak = peak(reference, horizon)
+    force_scale = sec.positive("force_scale", "force", max(ref_peak, 1.0))
+    tolerance = sec.positive("tolerance", "force", 0.02 * max(ref_peak, 1.0))
+    initial = sec.choice("initial", ("reference", "rest"), "reference")
+    end_raw = sec.raw("end", {})
+    if not isinstance(end_raw, dict):
+        raise ProblemError(f"[ocp] end must be a table of state names to values (got {end_raw!r})")
+    pmin = sec.quantity("pressure_min", "pressure", None) if sec.has("pressure_min") else None
+    pmax = sec.quantity("pressure_max", "pressure", None) if sec.has("pressure_max") else None
+    if pmin is not None and pmax is not None and pmin >= pmax:
+        raise ProblemError(f"[ocp] pressure_min must be below pressure_max (got {pmin:g} >= {pmax:g} Pa)")
+    solver = sec.raw("solver", {})
+    if not isinstance(solver, dict):
+        raise ProblemError(f"[ocp] solver must be a table of IPOPT options (got {solver!r})")
+    settings = OCPSettings(
+        objective=objective, horizon=horizon, intervals=intervals, degree=degree, scheme=scheme,
+        grid=grid, reference=reference, force_scale=force_scale,
+        energy_weight=sec.nonnegative("energy_weight", "dimensionless", 0.0),
+        rate_weight=sec.nonnegative("rate_weight", "dimensionless", 1e-6),
+        tolerance=tolerance, initial=initial, end=dict(end_raw),
+        pressure_min=pmin, pressure_max=pmax,
+        command_bound=sec.positive("command_bound", "dimensionless", 1.0),
+        crossflow_gate=sec.choice("crossflow_gate", ("smooth", "exact"), "smooth"),
+        crossflow_width=sec.positive("crossflow_width", "length", problem.valve.crossflow_width),
+        opening_smoothing=sec.quantity(
+            "opening_smoothing", "length", 0.01 * problem.valve.port_width,
+            rule=lambda e: 0 <= e <= 0.25 * problem.valve.port_width,
+            rule_text="between 0 and a quarter of [valve] port_width"),
+        verify_tolerance=sec.positive("verify_tolerance", "dimensionless", 0.1),
+        feedforward=sec.boolean("feedforward", True),
+        solver=dict(solver),
+    )
+    sec.done()
+    return settings
+
+
+@dataclass
+class Task:
+    """A problem's OCP, ready to transcribe: the model (with the NLP's crossflow gate), the
+    settings, the continuous-time OCP and the initial state."""
+
+    problem: Problem
+    settings: OCPSettings
+    model: BundleModel
+    ocp: OptimalControlProblem
+    x0: np.ndarray
+    energy_scale: float
+
+    def method(self) -> DirectCollocation:
+        s = self.settings
+        return DirectCollocation(intervals=s.intervals, degree=s.degree, scheme=s.scheme,
+                                 grid=None if s.grid is None else np.array(s.grid))
+
+    def reference_at(self, t) -> np.ndarray:
+        return np.asarray(self.settings.reference(t), float)
+
+
+def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
+    """The OCP of ``problem``'s ``[ocp]`` table (or of ``settings``)."""
+    s = settings or parse_settings(problem)
+    model = problem.model(crossflow_gate=s.crossflow_gate, crossflow_width=s.crossflow_width,
+                          opening_smoothing=s.opening_smoothing)
+    x, u, r = model.x, model.u, ca.SX.sym("r")
+    sig = model.signals(x=x, u=u)
+    force = sig["force"]
+    supply_power = sig["power"][ENERGY_KEYS.index("supply")]
+    energy_scale = model.supply_pressure * sum(float(f.volume(0.0)) for f in model.fams)
+    error = (force - r) / s.force_scale
+    if s.objective == "force-tracking":
+        integrand = error**2 / s.horizon + s.energy_weight * supply_power
+    else:
+        integrand = supply_power / energy_scale
+    terms = ca.vertcat((force - r) ** 2 / s.horizon, *[sig["power"][i] for i in range(len(ENERGY_KEYS))])
+    lagrange = ca.Function("L", [x, u, r], [integrand])
+    lagrange_terms = ca.Function("terms", [x, u, r], [terms])
+
+    x_lb, x_ub = state_bounds(model, s)
+    if isinstance(model.spool, IdealSpool):
+        rate = model.spool.max_rate
+        u_lb, u_ub = -rate * np.ones(len(model.controls)), rate * np.ones(len(model.controls))
+        u_scale = np.full(len(model.controls), 10.0 * model.valve.ports.port_width)   # w per 0.1 s
+    else:
+        b = s.command_bound
+        u_lb, u_ub = -b * np.ones(len(model.controls)), b * np.ones(len(model.controls))
+        u_scale = np.ones(len(model.controls))
+    path = path_lb = path_ub = None
+    if s.objective == "min-energy":
+        path = ca.Function("path", [x, u, r], [error])
+        band = s.tolerance / s.force_scale
+        path_lb, path_ub = np.array([-band]), np.array([band])
+    terminal = terminal_lb = terminal_ub = None
+    if s.end:
+        rows, values = [], []
+        for name, value in s.end.items():
+            if name not in model.state_names:
+                raise ProblemError(f"[ocp] end has an unknown state {name!r} (states: "
+                                   f"{', '.join(model.state_names)})")
+            unit = model.states[model.index(name)].unit
+            v = Section("ocp.end", {name: value}).quantity(name, STATE_DIMENSION[unit])
+            rows.append((x[model.index(name)] - v) / model.states[model.index(name)].scale)
+            values.append(0.0)
+        terminal = ca.Function("terminal", [x], [ca.vertcat(*rows)])
+        terminal_lb = terminal_ub = np.array(values)
+
+    x_scale = model.state_scale.copy()
+    ocp = OptimalControlProblem(
+        ode=model.ode, lagrange=lagrange, horizon=s.horizon, x_scale=x_scale, u_scale=u_scale,
+        x_lb=x_lb, x_ub=x_ub, u_lb=u_lb, u_ub=u_ub, r_size=1, rate_weight=s.rate_weight,
+        path=path, path_lb=path_lb, path_ub=path_ub, terminal=terminal,
+        terminal_lb=terminal_lb, terminal_ub=terminal_ub, lagrange_terms=lagrange_terms,
+        term_names=("squared_error", *ENERGY_KEYS))
+    return Task(problem, s, model, ocp, initial_state(model, s), energy_scale)
+
+
+def state_bounds(model: BundleModel, s: OCPSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Box bounds [SI] per state: the spool stroke, pressures, the FAMs' working range."""
+    ps, pt = model.supply_pressure, model.tank_pressure
+    margin = 0.02 * (ps - pt)     # collocation polynomials may overshoot a little in a stiff decay
+    p_lo = s.pressure_min if s.pressure_min is not None else pt - margin
+    p_hi = s.pressure_max if s.pressure_max is not None else ps + margin
+    lo, hi = [], []
+    stroke = model.valve.stroke
+    for v in model.states:
+        base = v.name.split("_")[0] if v.name.startswith("pressure") else v.name.rstrip("_0123456789")
+        if base == "spool":
+            lo.append(stroke[0]); hi.append(stroke[1])
+        elif base == "pressure":
+            lo.append(p_lo); hi.append(p_hi)
+        elif base == "contraction":
+            lo.append(-0.5 * min(f.length for f in model.fams))
+            hi.append(min(f.length * f.max_strain for f in model.fams))
+        else:   # velocities
+            lo.append(-np.inf); hi.append(np.inf)
+    return np.array(lo), np.array(hi)
+
+
+def initial_state(model: BundleModel, s: OCPSettings) -> np.ndarray:
+    """``initial = "reference"``: the static state holding F_ref(0), units recruited in order,
+    valves closed; ``"rest"``: every unit at tank pressure, spools at 0."""
+    if s.initial == "reference":
+        return rest_state(model, hold(model, float(s.reference(0.0))))
+    pressure = np.full(model.units, model.tank_pressure)
+    return model.state_vector(spool=[0.0] * model.valve.spools, pressure=pressure,
+                              contraction=model.rest_contraction(pressure))

@@ -1,0 +1,198 @@
+"""Direct collocation: an :class:`~.ocp.OptimalControlProblem` becomes an NLP.
+
+Continuous states, piecewise-constant controls, N intervals on a uniform or given grid, each
+with ``degree`` collocation points of Gauss-Radau IIA (default; order 2d-1 at the grid points,
+stiffly accurate, so stiff pressure transients are damped, not rung) or Gauss-Legendre
+(order 2d). One SX function per interval, mapped over the grid: the NLP graph stays small,
+and ``expand`` turns it into SX for the solver. Variables and constraints are scaled.
+
+The decision vector is ordered interval by interval, ``[X_0, U_0, Xc_0, X_1, U_1, Xc_1, ...,
+X_N]``, and the constraints likewise, so the KKT matrix is banded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..errors import ProblemError
+from .ocp import OptimalControlProblem
+
+SCHEMES = ("radau", "legendre")
+
+
+class DirectCollocation:
+    """Transcription settings: ``intervals`` N >= 1, ``degree`` d in 1..9, ``scheme``
+    ("radau" | "legendre"), and optionally ``grid``: N + 1 increasing times [s] from 0 to the
+    horizon (otherwise uniform)."""
+
+    def __init__(self, *, intervals: int = 100, degree: int = 3, scheme: str = "radau",
+                 grid: np.ndarray | None = None):
+        if isinstance(intervals, bool) or not isinstance(intervals, int) or intervals < 1:
+            raise ProblemError(f"intervals must be a whole number >= 1 (got {intervals!r})")
+        if isinstance(degree, bool) or not isinstance(degree, int) or not 1 <= degree <= 9:
+            raise ProblemError(f"degree must be a whole number from 1 to 9 (got {degree!r})")
+        if scheme not in SCHEMES:
+            raise ProblemError(f"scheme must be one of {', '.join(map(repr, SCHEMES))} (got {scheme!r})")
+        self.intervals, self.degree, self.scheme = intervals, degree, scheme
+        self.grid = None if grid is None else np.asarray(grid, dtype=float)
+
+    def time_grid(self, horizon: float) -> np.ndarray:
+        if self.grid is None:
+            return np.linspace(0.0, horizon, self.intervals + 1)
+        g = self.grid
+        if (g.ndim != 1 or len(g) != self.intervals + 1 or g[0] != 0.0
+                or not np.isclose(g[-1], horizon) or np.any(np.diff(g) <= 0)):
+            raise ProblemError(f"grid must be {self.intervals + 1} increasing times from 0 to the "
+                               f"horizon {horizon:g} s (got {len(g)} values)")
+        return g
+
+    def transcribe(self, ocp: OptimalControlProblem) -> "CollocationNLP":
+        return CollocationNLP(ocp, self)
+
+
+@dataclass
+class Layout:
+    """Where the pieces sit in the decision vector (see the module docstring)."""
+
+    nx: int
+    nu: int
+    degree: int
+    intervals: int
+
+    @property
+    def block(self) -> int:
+        return self.nx * (1 + self.degree) + self.nu
+
+    @property
+    def size(self) -> int:
+        return self.block * self.intervals + self.nx
+
+    def split(self, w):
+        """(X (nx, N+1), U (nu, N), Xc (nx*d, N)) views of a decision vector (MX or numpy)."""
+        N, nx, nu = self.intervals, self.nx, self.nu
+        blocks = ca.reshape(w[: self.block * N], self.block, N) if not isinstance(w, np.ndarray) \
+            else w[: self.block * N].reshape(N, self.block).T
+        last = w[self.block * N:]
+        X = ca.horzcat(blocks[:nx, :], last) if not isinstance(w, np.ndarray) \
+            else np.hstack([blocks[:nx, :], last.reshape(nx, 1)])
+        return X, blocks[nx:nx + nu, :], blocks[nx + nu:, :]
+
+    def join(self, X: np.ndarray, U: np.ndarray, Xc: np.ndarray) -> np.ndarray:
+        """The inverse of :meth:`split` for numpy arrays."""
+        blocks = np.vstack([X[:, :-1], U, Xc])
+        return np.concatenate([blocks.T.ravel(), X[:, -1]])
+
+
+class CollocationNLP:
+    """The NLP of one OCP under one collocation scheme.
+
+    ``nlp``: {'x', 'p', 'f', 'g'} (MX; pass ``expand`` to the solver). Bounds ``lbw``, ``ubw``,
+    ``lbg``, ``ubg``. Parameters p = [x0 / x_scale, u_prev / u_scale, r at every collocation
+    point, r at every grid point after 0]: build them with :meth:`parameters`.
+    """
+
+    def __init__(self, ocp: OptimalControlProblem, method: DirectCollocation):
+        self.ocp, self.method = ocp, method
+        d, N = method.degree, method.intervals
+        nx, nu, nr = ocp.nx, ocp.nu, ocp.r_size
+        self.layout = Layout(nx, nu, d, N)
+        self.tau = np.array(ca.collocation_points(d, method.scheme))
+        C, D, B = (np.array(m) for m in ca.collocation_coeff(self.tau))
+        self.t_grid = method.time_grid(ocp.horizon)
+        self.h = np.diff(self.t_grid)
+        self.t_colloc = self.t_grid[:-1, None] + self.h[:, None] * self.tau[None, :]   # (N, d)
+        self.quadrature_weights = B.ravel()
+
+        sx, su = ca.DM(ocp.x_scale), ca.DM(ocp.u_scale)
+        Zk, Zn = ca.SX.sym("Zk", nx), ca.SX.sym("Zn", nx)
+        Zc = ca.SX.sym("Zc", nx * d)
+        U, Uprev = ca.SX.sym("U", nu), ca.SX.sym("Uprev", nu)
+        h = ca.SX.sym("h")
+        Rc, Re = ca.SX.sym("Rc", nr * d), ca.SX.sym("Re", nr)
+        Z = [Zk] + [Zc[j * nx:(j + 1) * nx] for j in range(d)]
+        u = U * su
+        residual, cost, terms = [], 0, 0
+        for j in range(d):
+            slope = sum(C[r, j] * Z[r] for r in range(d + 1))
+            x = Z[j + 1] * sx
+            residual.append(slope - h * ocp.ode(x, u) / sx)
+            rj = Rc[j * nr:(j + 1) * nr]
+            cost += h * B.ravel()[j] * ocp.lagrange(x, u, rj)
+            if ocp.lagrange_terms is not None:
+                terms += h * B.ravel()[j] * ocp.lagrange_terms(x, u, rj)
+        residual.append(sum(D.ravel()[r] * Z[r] for r in range(d + 1)) - Zn)
+        if ocp.path is not None:
+            residual.append(ocp.path(Zn * sx, u, Re))
+        du = (U - Uprev)
+        cost += ocp.rate_weight * ca.dot(du, du)
+        args = [Zk, U, Zc, Zn, Uprev, h, Rc, Re]
+        interval = ca.Function("interval", args, [ca.vertcat(*residual), cost])
+        self.interval = interval
+
+        w = ca.MX.sym("w", self.layout.size)
+        p = ca.MX.sym("p", nx + nu + nr * d * N + nr * N)
+        X, Us, Xc = self.layout.split(w)
+        x0 = p[:nx]
+        u0 = p[nx:nx + nu]
+        rc = ca.reshape(p[nx + nu: nx + nu + nr * d * N], nr * d, N)
+        re = ca.reshape(p[nx + nu + nr * d * N:], nr, N)
+        prev = ca.horzcat(u0, Us[:, :-1])
+        mapped = interval.map(N, "serial")
+        res = mapped(X[:, :-1], Us, Xc, X[:, 1:], prev, ca.DM(self.h).T, rc, re)
+        g = [X[:, 0] - x0, ca.vec(res[0])]
+        f = ca.sum2(res[1])
+        if ocp.terminal is not None:
+            g.append(ocp.terminal(X[:, -1] * sx))
+        self.nlp = {"x": w, "p": p, "f": f, "g": ca.vertcat(*g)}
+        self.objective_terms = None
+        if ocp.lagrange_terms is not None:     # for reports only: kept out of the NLP's graph
+            terms_f = ca.Function("interval_terms", args, [terms]).map(N, "serial")
+            self.objective_terms = ca.Function("terms", [w, p], [ca.sum2(
+                terms_f(X[:, :-1], Us, Xc, X[:, 1:], prev, ca.DM(self.h).T, rc, re))])
+
+        npath = 0 if ocp.path is None else int(ocp.path.size1_out(0))
+        zeros = np.zeros(nx * (d + 1))
+        lo_i = np.concatenate([zeros, ocp.path_lb if npath else []])
+        up_i = np.concatenate([zeros, ocp.path_ub if npath else []])
+        term_lb = ocp.terminal_lb if ocp.terminal is not None else []
+        term_ub = ocp.terminal_ub if ocp.terminal is not None else []
+        self.lbg = np.concatenate([np.zeros(nx), np.tile(lo_i, N), term_lb])
+        self.ubg = np.concatenate([np.zeros(nx), np.tile(up_i, N), term_ub])
+        xs, us = np.asarray(ocp.x_scale, float), np.asarray(ocp.u_scale, float)
+        zl, zu = ocp.x_lb / xs, ocp.x_ub / xs
+        self.lbw = self.layout.join(np.tile(zl[:, None], N + 1), np.tile((ocp.u_lb / us)[:, None], N),
+                                    np.tile(np.tile(zl, d)[:, None], N))
+        self.ubw = self.layout.join(np.tile(zu[:, None], N + 1), np.tile((ocp.u_ub / us)[:, None], N),
+                                    np.tile(np.tile(zu, d)[:, None], N))
+
+    # -- numbers in and out ---------------------------------------------------------------
+    def parameters(self, x0: np.ndarray, u_prev: np.ndarray, r_colloc: np.ndarray,
+                   r_grid: np.ndarray) -> np.ndarray:
+        """p from the initial state [SI], the control before t = 0 [SI], and the reference at
+        the collocation times (nr, N, d) and at the grid times t_1..t_N (nr, N)."""
+        o = self.ocp
+        N, d = self.layout.intervals, self.layout.degree
+        rc = np.asarray(r_colloc, float).reshape(o.r_size, N, d)
+        re = np.asarray(r_grid, float).reshape(o.r_size, N)
+        return np.concatenate([np.asarray(x0, float) / o.x_scale, np.asarray(u_prev, float) / o.u_scale,
+                               rc.transpose(1, 2, 0).ravel(), re.T.ravel()])
+
+    def pack(self, X: np.ndarray, U: np.ndarray, Xc: np.ndarray) -> np.ndarray:
+        """Decision vector from SI states at the grid (nx, N+1), controls (nu, N) and states
+        at the collocation points (nx, N, d)."""
+        o = self.ocp
+        xs = o.x_scale[:, None]
+        Xc_cols = np.concatenate([Xc[:, :, j] / xs for j in range(self.layout.degree)], axis=0)
+        return self.layout.join(X / xs, U / o.u_scale[:, None], Xc_cols)
+
+    def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """SI states at the grid (nx, N+1), controls (nu, N), states at the collocation
+        points (nx, N, d) from a decision vector."""
+        o = self.ocp
+        X, U, Xc = self.layout.split(np.asarray(w, float).ravel())
+        nx, d = o.nx, self.layout.degree
+        Xc3 = np.stack([Xc[j * nx:(j + 1) * nx, :] for j in range(d)], axis=2)
+        return X * o.x_scale[:, None], U * o.u_scale[:, None], Xc3 * o.x_scale[:, None, None]
