@@ -15,7 +15,7 @@ import casadi as ca
 import numpy as np
 
 from .physics.spool import IdealSpool
-from .statics import hold
+from .statics import hold, rest_state
 from .tasks import Task
 from .transcription import CollocationNLP
 
@@ -29,7 +29,11 @@ def feedforward_guess(task: Task, nlp: CollocationNLP) -> tuple[np.ndarray, np.n
     t_grid, t_col = nlp.t_grid, nlp.t_colloc
     times = np.union1d(t_grid, t_col.ravel())
     targets = _targets(task, times)
-    states = _closed_loop(task, times, targets)
+    try:
+        states = _closed_loop(task, times, targets)
+    except RuntimeError:     # the loop could not be integrated: fall back to the static states
+        states = np.stack([rest_state(model, hold(model, float(task.reference_at(t)), strict=False))
+                           for t in times], axis=1)
     U = _controls(task, nlp, times, states, targets)
     X, Xc = _arrange(states, times, t_grid, t_col)
     if isinstance(model.spool, IdealSpool):
@@ -95,7 +99,8 @@ def _closed_loop(task: Task, times: np.ndarray, targets: np.ndarray) -> np.ndarr
     x = z * scale
     dae = {"x": z, "u": r, "ode": model.ode(x, _law(task, x, r)) / scale}
     F = ca.integrator("feedforward", "cvodes", dae, float(times[0]), [float(t) for t in times],
-                      {"abstol": 1e-6, "reltol": 1e-4, "max_num_steps": 500000, "max_order": 2})
+                      {"abstol": 1e-6, "reltol": 1e-4, "max_num_steps": 500000, "max_order": 2,
+                       "show_eval_warnings": False})
     out = F(x0=task.x0 / model.state_scale, u=targets)
     return np.array(out["xf"]) * model.state_scale[:, None]
 

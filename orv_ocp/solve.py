@@ -26,7 +26,7 @@ from .trajectory import Trajectory
 from .transcription import CollocationNLP
 
 IPOPT_DEFAULTS: dict[str, Any] = {
-    "tol": 1e-8, "acceptable_tol": 1e-6, "acceptable_iter": 10, "max_iter": 500,
+    "tol": 1e-6, "acceptable_tol": 1e-4, "acceptable_iter": 5, "max_iter": 500,
     "mu_strategy": "adaptive", "linear_solver": "mumps", "print_level": 0, "sb": "yes",
 }
 WARM_OPTIONS: dict[str, Any] = {

@@ -1,7 +1,8 @@
 """Tasks: a bundle model and an ``[ocp]`` table become an optimal control problem.
 
 ``force-tracking``:  minimise  (1/T) int ((F - F_ref) / F_scale)^2 dt
-                               + energy_weight * E_supply + rate_weight * sum_k |du_k / u_scale|^2
+                               + energy_weight * E_supply / E_scale
+                               + rate_weight * sum_k |du_k / u_scale|^2
 ``min-energy``:      minimise  E_supply / E_scale + rate_weight * sum_k |du_k / u_scale|^2
                      subject to |F - F_ref| <= tolerance at every grid point after t = 0.
 Both: optional ``end`` targets on named states, bounds on spool stroke, spool velocity or
@@ -154,7 +155,7 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
     energy_scale = model.supply_pressure * sum(float(f.volume(0.0)) for f in model.fams)
     error = (force - r) / s.force_scale
     if s.objective == "force-tracking":
-        integrand = error**2 / s.horizon + s.energy_weight * supply_power
+        integrand = error**2 / s.horizon + s.energy_weight * supply_power / energy_scale
     else:
         integrand = supply_power / energy_scale
     terms = ca.vertcat((force - r) ** 2 / s.horizon, *[sig["power"][i] for i in range(len(ENERGY_KEYS))])

@@ -1,0 +1,78 @@
+"""The transcription on problems with known solutions: measured orders against theory."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from orv_ocp import ProblemError
+from orv_ocp.transcription import DirectCollocation, OptimalControlProblem
+
+x, u, r = ca.SX.sym("x"), ca.SX.sym("u"), ca.SX.sym("r")
+T = 2.0
+
+
+def _ocp(ode, lagrange=0 * x, u_bounds=(0.0, 0.0)):
+    return OptimalControlProblem(
+        ode=ca.Function("f", [x, u], [ode]), lagrange=ca.Function("L", [x, u, r], [lagrange]),
+        horizon=T, x_scale=np.ones(1), u_scale=np.ones(1), x_lb=np.array([-10.0]),
+        x_ub=np.array([10.0]), u_lb=np.array([u_bounds[0]]), u_ub=np.array([u_bounds[1]]))
+
+
+def _solve(ocp, method, x0=1.0):
+    nlp = method.transcribe(ocp)
+    N, d = nlp.layout.intervals, nlp.layout.degree
+    solver = ca.nlpsol("s", "ipopt", nlp.nlp, {"print_time": False, "ipopt": {
+        "print_level": 0, "sb": "yes", "tol": 1e-14}})
+    p = nlp.parameters([x0], [0.0], np.zeros((1, N, d)), np.zeros((1, N)))
+    sol = solver(x0=0.5 * np.ones(nlp.layout.size), p=p, lbx=nlp.lbw, ubx=nlp.ubw,
+                 lbg=nlp.lbg, ubg=nlp.ubg)
+    return nlp, sol
+
+
+@pytest.mark.parametrize("scheme, degree, order", [
+    ("radau", 1, 1), ("radau", 2, 3), ("radau", 3, 5),
+    ("legendre", 1, 2), ("legendre", 2, 4), ("legendre", 3, 6)])
+def test_convergence_order_at_the_grid_points(scheme, degree, order):
+    # x' = -x^3, x(0) = 1: x(T) = 1 / sqrt(1 + 2 T). Theory: Radau IIA 2d-1, Gauss 2d.
+    ocp = _ocp(-x**3 + u)
+    errors = []
+    for N in (4, 8, 16):
+        nlp, sol = _solve(ocp, DirectCollocation(intervals=N, degree=degree, scheme=scheme))
+        X, _, _ = nlp.unpack(np.array(sol["x"]))
+        errors.append(abs(X[0, -1] - 1 / np.sqrt(1 + 2 * T)))
+    measured = np.log2(errors[-2] / errors[-1])
+    assert measured == pytest.approx(order, abs=0.25), (errors, measured)
+
+
+def test_lq_optimum_converges_to_the_riccati_solution():
+    # min int (x^2 + u^2) dt, x' = u, x(0) = 1, free end: J* = tanh(T)
+    ocp = _ocp(u, x**2 + u**2, (-10.0, 10.0))
+    gaps = []
+    for N in (20, 40, 80):
+        _, sol = _solve(ocp, DirectCollocation(intervals=N, degree=3))
+        gaps.append(float(sol["f"]) - np.tanh(T))
+    assert all(g > 0 for g in gaps)            # piecewise-constant controls cost a little
+    assert gaps[-1] < 1e-4 and gaps[0] / gaps[-1] > 10   # and that cost vanishes with h
+
+
+def test_user_grid_matches_uniform_where_it_is_uniform_and_checks_its_shape():
+    ocp = _ocp(-x**3 + u)
+    grid = np.linspace(0, T, 9) ** 1.0
+    a, sa = _solve(ocp, DirectCollocation(intervals=8, degree=3, grid=grid))
+    b, sb = _solve(ocp, DirectCollocation(intervals=8, degree=3))
+    np.testing.assert_allclose(np.array(sa["x"]), np.array(sb["x"]), atol=1e-10)
+    fine_end = np.concatenate([np.linspace(0, 1.0, 3), np.linspace(1.25, T, 6)])
+    c, sc = _solve(ocp, DirectCollocation(intervals=8, degree=3, grid=fine_end))
+    assert np.allclose(c.t_grid, fine_end)
+    with pytest.raises(ProblemError, match="grid must be 9 increasing times"):
+        DirectCollocation(intervals=8, grid=grid[::-1]).transcribe(ocp)
+    for bad in (dict(degree=0), dict(degree=10), dict(scheme="euler"), dict(intervals=0)):
+        with pytest.raises(ProblemError):
+            DirectCollocation(**bad)
+
+
+def test_pack_and_unpack_are_inverse():
+    nlp = DirectCollocation(intervals=5, degree=3).transcribe(_ocp(-x + u))
+    rng = np.random.default_rng(0)
+    w = rng.normal(size=nlp.layout.size)
+    assert np.allclose(nlp.pack(*[a for a in (lambda X, U, Xc: (X, U, Xc))(*nlp.unpack(w))]), w)

@@ -1,0 +1,215 @@
+"""Optimal control end to end: the shipped problems, warm starts, verification, honest failure."""
+
+import copy
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import pytest
+
+import orv_ocp
+from orv_ocp.physics.energy import balance_residual
+from orv_ocp.reference import Sine
+from orv_ocp.solve import Solver
+from orv_ocp.tasks import build_task, parse_settings
+
+from conftest import PROBLEMS, ROOT
+
+PEAK = 240.0    # N, the sine's peak in the shipped tracking problems
+
+
+@pytest.fixture(scope="module")
+def orv():
+    return orv_ocp.solve(PROBLEMS / "orv_force_tracking.toml")
+
+
+@pytest.fixture(scope="module")
+def mvs():
+    return orv_ocp.solve(PROBLEMS / "mvs_force_tracking.toml")
+
+
+@pytest.fixture(scope="module")
+def min_energy():
+    return orv_ocp.solve(PROBLEMS / "orv_min_energy.toml")
+
+
+def test_orv_tracks_within_10_percent_and_verifies(orv):
+    assert orv.success, orv.status
+    assert orv.tracking_rmse < 0.10 * PEAK
+    assert orv.verification["passed"] and orv.verification["max_deviation"] < 0.1
+    assert orv.stats["iterations"] < 200
+
+
+def test_mvs_tracks_within_5_percent_and_verifies(mvs):
+    assert mvs.success, mvs.status
+    assert mvs.tracking_rmse < 0.05 * PEAK
+    assert mvs.verification["passed"]
+
+
+def test_tracking_rmse_is_the_samples_rmse(orv):
+    # the quadrature RMSE and a trapezoid over the dense samples agree
+    err = orv.sample("force") - orv.force_ref
+    rmse = np.sqrt(np.trapezoid(err**2, orv.t) / orv.t[-1])
+    assert rmse == pytest.approx(orv.tracking_rmse, rel=0.15)
+
+
+@pytest.mark.parametrize("name", ["orv", "mvs", "min_energy"])
+def test_energy_books_close_and_agree_with_the_replay(name, request):
+    sol = request.getfixturevalue(name)
+    books = sol.energy
+    assert abs(balance_residual(books)) <= 1e-6 * books["supply"]
+    assert abs(sol.verification["supply_energy_difference"]) < 0.03
+
+
+def test_crossflow_costs_the_orv_at_recruitment(orv):
+    # crossflow flows only while port 2 is open together with port 1, i.e. while unit 2 is
+    # recruited; the largest tracking errors sit at the recruitment transitions
+    cross = orv.signals["power"][3]
+    p2 = orv.sample("pressure")[1] / orv.model.supply_pressure
+    assert orv.energy["crossflow"] > 0.05 * orv.energy["supply"]
+    assert np.all(cross[p2 < 1e-3] < 1e-3 * cross.max())
+    err = np.abs(orv.sample("force") - orv.force_ref)
+    recruited = p2 > 0.02
+    edges = np.nonzero(np.diff(recruited.astype(int)))[0]
+    near = np.zeros_like(recruited)
+    for i in edges:
+        near |= np.abs(orv.t - orv.t[i]) < 0.1
+    assert err[near].max() > 3 * err[~near].max()
+
+
+def test_min_energy_keeps_the_band(min_energy):
+    sol = min_energy
+    assert sol.success, sol.status
+    grid = np.isin(sol.t, sol.nlp.t_grid) & (sol.t > 0)
+    err = np.abs(sol.sample("force") - sol.force_ref)[grid]
+    assert err.max() <= 5.0 + 1e-3
+
+
+def test_warm_start_from_the_optimum_takes_few_iterations():
+    problem = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")
+    solver = Solver(build_task(problem))
+    first = solver.solve()
+    again = solver.solve(warm_start=first.warm_start())
+    assert again.success and again.stats["iterations"] <= 5
+    assert again.objective == pytest.approx(first.objective, rel=1e-6)
+    # a nearby task, warm-started, converges much faster than from the feedforward
+    settings = dataclasses.replace(parse_settings(problem), reference=Sine(140.0, 95.0, 0.5))
+    near = Solver(build_task(problem, settings)).solve(warm_start=first.warm_start())
+    assert near.success and near.stats["iterations"] < first.stats["iterations"]
+
+
+def test_without_feedforward_ipopt_does_worse():
+    problem = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")
+    settings = dataclasses.replace(parse_settings(problem), feedforward=False,
+                                   solver={"max_iter": 150})
+    cold = Solver(build_task(problem, settings)).solve()
+    assert not cold.success or cold.tracking_rmse > 5.0
+
+
+def _small(**ocp):
+    t = tomllib.loads((PROBLEMS / "orv_force_tracking.toml").read_text())
+    t["ocp"].update({"horizon": "1 s", "intervals": 40, **ocp})
+    return t
+
+
+def test_dynamic_spool_solves_and_its_replay_converges_with_the_grid():
+    # the servo spool (200 Hz) is faster than a 25 ms interval: the replay shows it, and the
+    # deviation shrinks when the grid is refined
+    deviations = []
+    for n in (40, 100):
+        t = _small(intervals=n)
+        t["valve"].update(spool="dynamic")
+        sol = orv_ocp.solve(orv_ocp.from_dict(t))
+        assert sol.stats["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        assert sol.model.control_names == ("command",) and sol.tracking_rmse < 0.05 * PEAK
+        deviations.append(sol.verification["max_deviation"])
+    assert deviations[1] < 0.5 * deviations[0]
+
+
+def test_isometric_load_solves():
+    t = _small(reference={"kind": "sine", "mean": "150 N", "amplitude": "100 N", "frequency": "1 Hz"})
+    t["load"] = {"kind": "isometric", "contraction": "5 mm"}
+    sol = orv_ocp.solve(orv_ocp.from_dict(t))
+    assert sol.success, sol.status
+    assert sol.tracking_rmse < 0.10 * 250
+    assert "contraction" not in sol.model.state_names
+
+
+def test_csv_reference_equals_the_sine(tmp_path):
+    ts = np.linspace(0, 1, 501)
+    csv = tmp_path / "ref.csv"
+    csv.write_text("t,force\n" + "\n".join(f"{t},{140 + 100 * np.sin(np.pi * t)}" for t in ts))
+    a = orv_ocp.solve(orv_ocp.from_dict(_small()))
+    b = orv_ocp.solve(orv_ocp.from_dict(_small(reference={"kind": "csv", "path": str(csv)})))
+    assert a.success and b.success
+    assert b.objective == pytest.approx(a.objective, rel=0.05, abs=1e-6)
+
+
+def test_steps_reference_on_the_mvs():
+    t = _small(reference={"kind": "steps", "times": [0.0, 0.3, 0.6], "values": ["100 N", "220 N", "60 N"],
+                          "rise_time": "0.1 s"}, intervals=50)
+    t["system"] = "mvs"
+    del t["valve"]["crossflow"]
+    sol = orv_ocp.solve(orv_ocp.from_dict(t))
+    assert sol.success, sol.status
+    assert sol.tracking_rmse < 0.05 * 220
+
+
+def test_unverified_when_the_replay_disagrees():
+    sol = orv_ocp.solve(orv_ocp.from_dict(_small(verify_tolerance=1e-5)))
+    assert not sol.success and sol.status.startswith("unverified: Solve_Succeeded")
+    assert sol.verification["max_deviation"] > 1e-5
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "orv_ocp.cli", *args], capture_output=True,
+                          text=True, env={**os.environ, "MPLBACKEND": "Agg"})
+
+
+def test_solve_cli_writes_the_result(tmp_path):
+    proc = _cli("solve", str(PROBLEMS / "orv_force_tracking.toml"), "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((tmp_path / "result.json").read_text())
+    assert doc["success"] is True and doc["command"] == "solve"
+    assert doc["solver"]["return_status"] == "Solve_Succeeded" and doc["solver"]["iterations"] > 0
+    assert len(doc["force_ref"]) == len(doc["t"]) == len(doc["force"])
+    assert len(doc["t"]) == 100 * 3 + 1      # every grid and collocation point (Radau: shared end)
+    assert doc["verification"]["passed"] and "objective" in doc
+    for png in ("force.png", "spool.png", "pressure.png", "energy.png", "error.png"):
+        assert (tmp_path / png).exists()
+
+
+def test_failed_solve_is_exit_1_with_its_status(tmp_path):
+    t = (PROBLEMS / "orv_force_tracking.toml").read_text() + '\n[ocp.solver]\nmax_iter = 2\n'
+    path = tmp_path / "p.toml"
+    path.write_text(t)
+    proc = _cli("solve", str(path), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 1
+    assert proc.stderr.strip() == "orv-ocp: solve failed: Maximum_Iterations_Exceeded"
+    doc = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert doc["success"] is False and doc["status"] == "Maximum_Iterations_Exceeded"
+
+
+@pytest.mark.parametrize("edit, key", [
+    ('objective = "force-tracking"', 'objective = "fastest"'),
+    ("intervals = 100", "intervals = -3"),
+    ("degree = 3", "degree = 12"),
+    ('horizon = "2 s"', 'horizon = "2 m"'),
+])
+def test_bad_ocp_input_exit_2(tmp_path, edit, key):
+    text = (PROBLEMS / "orv_force_tracking.toml").read_text().replace(edit, key)
+    path = tmp_path / "p.toml"
+    path.write_text(text)
+    proc = _cli("solve", str(path), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "[ocp]" in proc.stderr
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in (ROOT / "examples").glob("*.py")))
+def test_examples_run_headless(script):
+    proc = subprocess.run([sys.executable, str(ROOT / "examples" / script)], capture_output=True,
+                          text=True, env={**os.environ, "MPLBACKEND": "Agg"}, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
