@@ -102,6 +102,7 @@ def test_warm_start_from_the_optimum_takes_few_iterations():
     assert near.success and near.stats["iterations"] < first.stats["iterations"]
 
 
+@pytest.mark.slow
 def test_without_feedforward_ipopt_does_worse():
     problem = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")
     settings = dataclasses.replace(parse_settings(problem), feedforward=False,
