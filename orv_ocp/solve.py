@@ -142,10 +142,13 @@ class Solver:
             U = np.zeros((self.task.ocp.nu, N))
         return self.nlp.pack(X, U, Xc), time.perf_counter() - start
 
-    def solve(self, *, warm_start: dict | None = None, x0: np.ndarray | None = None,
-              u_prev: np.ndarray | None = None, verify: bool = True) -> Solution:
-        """Solve from the task's initial state (or ``x0``, SI); ``warm_start`` from
-        :meth:`Solution.warm_start`; ``u_prev``: the control before t = 0 (for the rate term)."""
+    def solve(self, *, warm_start: dict | None = None, guess: np.ndarray | None = None,
+              x0: np.ndarray | None = None, u_prev: np.ndarray | None = None,
+              verify: bool = True) -> Solution:
+        """Solve from the task's initial state (or ``x0``, SI). Start from ``warm_start``
+        (:meth:`Solution.warm_start`: primal and dual), or from a primal ``guess`` (a decision
+        vector, e.g. ``solver.nlp.pack(X, U, Xc)``), or from the feedforward.
+        ``u_prev``: the control before t = 0 (for the rate term)."""
         task, nlp = self.task, self.nlp
         x0 = task.x0 if x0 is None else np.asarray(x0, float)
         u_prev = np.zeros(task.ocp.nu) if u_prev is None else np.asarray(u_prev, float)
@@ -154,6 +157,8 @@ class Solver:
         guess_time = 0.0
         if warm_start is not None:
             args = {k: v for k, v in warm_start.items() if v is not None}
+        elif guess is not None:
+            args = {"x0": np.asarray(guess, float)}
         else:
             w0, guess_time = self.initial_guess()
             args = {"x0": w0}

@@ -12,7 +12,6 @@ command, and pressures. E_scale = P_s * sum_k V_k(0), the energy to fill the bun
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -81,7 +80,7 @@ def parse_settings(problem: Problem, table: dict | None = None) -> OCPSettings:
             intervals = len(grid) - 1
         DirectCollocation(intervals=intervals, degree=degree, scheme=scheme,
                           grid=np.array(grid)).time_grid(horizon)
-    if not problem.fams or not problem.model_has_force:
+    if not problem.model_has_force:
         raise ProblemError(f"[ocp] objective {objective} needs a load with a force: isometric "
                            f"or mass-spring (got [load] kind = {problem.load.kind!r})")
     base = problem.source.parent if problem.source else None
@@ -208,6 +207,11 @@ def state_bounds(model: BundleModel, s: OCPSettings) -> tuple[np.ndarray, np.nda
     p_hi = s.pressure_max if s.pressure_max is not None else ps + margin
     lo, hi = [], []
     stroke = model.valve.stroke
+    if model.system == "mvs":
+        # an MVS spool may overtravel (its openings saturate) as far as an ORV spool of the same
+        # units travels, so that every ORV trajectory maps onto the MVS: s_k = s - c_k
+        reach = model.units * (model.valve.ports.port_width + model.valve.ports.lap)
+        stroke = (-reach, reach)
     for v in model.states:
         base = v.name.split("_")[0] if v.name.startswith("pressure") else v.name.rstrip("_0123456789")
         if base == "spool":

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from .physics.bundle import BundleModel
-from .physics.energy import ENERGY_KEYS, balance_residual, efficiency, throttling_loss
+from .physics.energy import balance_residual, efficiency, throttling_loss
 
 
 def evaluate_signals(model: BundleModel, states: np.ndarray, controls: np.ndarray) -> dict:
@@ -79,9 +79,3 @@ class Trajectory:
                          for i, name in enumerate(self.model.control_names)},
         }
 
-
-def accumulate(t: np.ndarray, rates: np.ndarray) -> dict[str, np.ndarray]:
-    """Trapezoidal running integrals of power rows (ENERGY_KEYS order) [W] -> [J]."""
-    steps = 0.5 * (rates[:, 1:] + rates[:, :-1]) * np.diff(t)
-    cum = np.concatenate([np.zeros((rates.shape[0], 1)), np.cumsum(steps, axis=1)], axis=1)
-    return {k: cum[i] for i, k in enumerate(ENERGY_KEYS)}

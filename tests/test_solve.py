@@ -1,6 +1,5 @@
 """Optimal control end to end: the shipped problems, warm starts, verification, honest failure."""
 
-import copy
 import dataclasses
 import json
 import os

@@ -1,14 +1,13 @@
 """Valve geometry and coupling: ORV ports in order, ORV(1) = MVS(1), MVS units independent,
 smooth crossflow converging to the seed's gated form."""
 
-import math
 
 import casadi as ca
 import numpy as np
 import pytest
 
 import orv_ocp
-from orv_ocp.physics.valves import MVS, ORV, Ports
+from orv_ocp.physics.valves import ORV, Ports
 
 from conftest import PROBLEMS, table
 

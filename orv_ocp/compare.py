@@ -1,0 +1,170 @@
+"""ORV vs MVS: the same task solved for one valve with n ports and for n valves.
+
+Same FAMs, same valve size per port, same reference, same initial state, same objective: the
+problem file is solved once as ``system = "orv"`` and once as ``system = "mvs"`` (and, with
+``semu``, for a single equivalent motor unit: one FAM with the bundle's total cross-section).
+The MVS starts from the ORV optimum mapped onto its valves (``s_k = s - c_k``): with crossflow
+off and ideal spools that start is feasible with the ORV's objective, so the MVS optimum can
+never be worse.
+
+Status: the building blocks (variants, the ORV-to-MVS map, solving both and ranking the MVS
+starts) are here and tested; the ``orv-ocp compare`` command, its tables and plots, and the
+sweeps are not built yet.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import io
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ProblemError
+from .physics.energy import ENERGY_KEYS
+from .physics.spool import IdealSpool
+from .problem import Problem, from_dict
+from .solve import SUCCESS, Solution, Solver
+from .tasks import build_task
+
+SYSTEMS = ("orv", "mvs", "semu")
+LOSS_KEYS = ("meter_in", "exhaust", "crossflow", "work")
+
+
+def variant(problem: Problem, system: str) -> Problem:
+    """The problem for ``system``: "orv", "mvs", or "semu" (one unit whose FAM has the total
+    cross-section of the bundle: radius sqrt(sum r_k^2), same braid angle and length)."""
+    raw = copy.deepcopy(problem.raw)
+    valve = raw.setdefault("valve", {})
+    if system == "orv":
+        raw["system"] = "orv"
+    else:
+        raw["system"] = "mvs"
+        valve.pop("crossflow", None)
+    if system == "semu":
+        fam = problem.fams[0]
+        radius = math.sqrt(sum(f.radius**2 for f in problem.fams))
+        raw["units"] = 1
+        raw["fam"] = {"braid_angle": fam.braid_angle, "radius": radius, "length": fam.length,
+                      "dead_volume": sum(f.dead_volume for f in problem.fams)}
+        raw["name"] = f"{problem.name}_semu"
+    return from_dict(raw, source=problem.source)
+
+
+def orv_to_mvs_guess(orv: Solution, mvs_solver: Solver) -> np.ndarray:
+    """The ORV optimum as an MVS decision vector: each MVS spool k at s - c_k (and its
+    velocity or command likewise), pressures and the load unchanged."""
+    om, mm = orv.model, mvs_solver.task.model
+    X, U, Xc = orv.nlp.unpack(orv.primal)
+    per = len(om.spool.states_per_spool)
+    n = mm.units
+    shift = np.array([om.valve.switch_point(k) for k in range(n)])
+
+    def spools(A):            # rows of the ORV spool states -> n MVS spools
+        rows = []
+        for k in range(n):
+            rows.append(A[0] - shift[k])
+            if per == 2:
+                rows.append(A[1])
+        return rows
+
+    Xm = np.vstack(spools(X) + [X[per:]])
+    Xcm = np.concatenate([np.stack(spools(Xc)), Xc[per:]], axis=0)
+    if isinstance(mm.spool, IdealSpool):
+        Um = np.tile(U, (n, 1))
+    else:     # command: K_orv u - c_k = K_mvs u_k
+        Um = np.stack([(om.spool.gain * U[0] - shift[k]) / mm.spool.gain for k in range(n)])
+        Um = np.clip(Um, -mvs_solver.task.settings.command_bound, mvs_solver.task.settings.command_bound)
+    return mvs_solver.nlp.pack(Xm, Um, Xcm)
+
+
+@dataclass
+class Comparison:
+    """Solutions by system ("orv", "mvs", optionally "semu") of one task."""
+
+    problem: Problem
+    solutions: dict[str, Solution]
+    seeds: dict[str, str]
+    mvs_attempts: dict | None = None
+
+    def summary(self, system: str) -> dict:
+        sol = self.solutions[system]
+        e = sol.energy_summary()
+        return {
+            "success": sol.success, "status": sol.status, "objective": sol.objective,
+            "tracking_rmse": sol.tracking_rmse,
+            "energy": {k: e[k] for k in ENERGY_KEYS},
+            "throttling": e["throttling"], "efficiency": e["efficiency"],
+            "valve_count": sol.model.valve.spools,
+            "solve_time_s": sol.stats["time_s"] + sol.stats["build_time_s"] + sol.stats["guess_time_s"],
+            "iterations": sol.stats["iterations"], "seed": self.seeds[system],
+            "replay_deviation": sol.verification.get("max_deviation"),
+            **({"attempts": self.mvs_attempts} if system == "mvs" and self.mvs_attempts else {}),
+        }
+
+    def to_json(self) -> dict:
+        return {name: self.summary(name) for name in self.solutions}
+
+    @property
+    def success(self) -> bool:
+        return all(s.success for s in self.solutions.values())
+
+    def rows(self) -> list[dict]:
+        out = []
+        for name in self.solutions:
+            s = self.summary(name)
+            out.append({"system": name, "success": s["success"], "status": s["status"],
+                        "valves": s["valve_count"], "objective": s["objective"],
+                        "tracking_rmse_N": s["tracking_rmse"], **{f"{k}_J": v for k, v in s["energy"].items()},
+                        "throttling_J": s["throttling"], "efficiency": s["efficiency"],
+                        "solve_time_s": s["solve_time_s"]})
+        return out
+
+    def csv_text(self) -> str:
+        rows = self.rows()
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+        return buf.getvalue()
+
+    def markdown(self) -> str:
+        cols = [("system", "{}"), ("valves", "{}"), ("success", "{}"), ("tracking_rmse_N", "{:.3g}"),
+                ("supply_J", "{:.4g}"), ("meter_in_J", "{:.4g}"), ("exhaust_J", "{:.4g}"),
+                ("crossflow_J", "{:.4g}"), ("work_J", "{:.4g}"), ("throttling_J", "{:.4g}"),
+                ("efficiency", "{:.3g}"), ("solve_time_s", "{:.2f}")]
+        lines = ["| " + " | ".join(c for c, _ in cols) + " |", "|" + "---|" * len(cols)]
+        for r in self.rows():
+            lines.append("| " + " | ".join(_fmt(f, r[c]) for c, f in cols) + " |")
+        return "\n".join(lines) + "\n"
+
+
+def _fmt(fmt: str, value) -> str:
+    if value is None:
+        return "-"
+    return fmt.format(value)
+
+
+def compare(problem: Problem, *, semu: bool = False, options: dict | None = None) -> Comparison:
+    """Solve ``problem``'s ``[ocp]`` task for the ORV and the MVS (and the SEMU)."""
+    if "ocp" not in problem.raw:
+        raise ProblemError("[ocp] is required to compare (missing)")
+    solutions, seeds = {}, {}
+    orv = Solver(build_task(variant(problem, "orv")), options=options).solve()
+    solutions["orv"], seeds["orv"] = orv, "feedforward"
+    mvs_solver = Solver(build_task(variant(problem, "mvs")), options=options)
+    attempts = {"feedforward": mvs_solver.solve()}
+    if orv.stats["return_status"] in SUCCESS:
+        attempts["orv"] = mvs_solver.solve(guess=orv_to_mvs_guess(orv, mvs_solver))
+    # the best verified optimum, else the best converged one, else the ORV-seeded one
+    ranked = sorted(attempts.items(), key=lambda kv: (not kv[1].success,
+                    kv[1].stats["return_status"] not in SUCCESS, kv[1].objective))
+    seeds["mvs"], solutions["mvs"] = ranked[0]
+    attempts_json = {k: {"status": v.status, "objective": v.objective,
+                         "supply_energy": v.energy["supply"]} for k, v in attempts.items()}
+    if semu:
+        solutions["semu"] = Solver(build_task(variant(problem, "semu")), options=options).solve()
+        seeds["semu"] = "feedforward"
+    return Comparison(problem, solutions, seeds, attempts_json)

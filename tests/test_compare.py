@@ -1,0 +1,47 @@
+"""ORV vs MVS building blocks: the variants are the same task, and an ORV trajectory maps
+exactly onto the MVS's valves when crossflow is off."""
+
+import copy
+import math
+
+import numpy as np
+import pytest
+
+import orv_ocp
+from orv_ocp.compare import orv_to_mvs_guess, variant
+from orv_ocp.solve import Solver
+from orv_ocp.tasks import build_task
+
+from conftest import PROBLEMS
+
+
+def test_variants_share_everything_but_the_valves():
+    base = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")
+    orv, mvs, semu = (variant(base, s) for s in ("orv", "mvs", "semu"))
+    assert (orv.system, mvs.system, semu.system) == ("orv", "mvs", "mvs")
+    assert mvs.fams == orv.fams and mvs.load == orv.load and mvs.raw["ocp"] == orv.raw["ocp"]
+    assert mvs.valve.port_width == orv.valve.port_width and not mvs.valve.crossflow
+    assert semu.units == 1
+    area = sum(math.pi * f.radius**2 for f in orv.fams)
+    assert math.pi * semu.fams[0].radius**2 == pytest.approx(area)
+    # the same initial state: pressures, contraction (the static state at F_ref(0))
+    to, tm = build_task(orv), build_task(mvs)
+    np.testing.assert_allclose(to.x0[1:], tm.x0[2:], rtol=1e-12)
+
+
+def test_orv_trajectory_maps_exactly_onto_the_mvs_without_crossflow():
+    base = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")
+    raw = copy.deepcopy(base.raw)
+    raw["valve"]["crossflow"] = False
+    raw["ocp"].update(intervals=30, horizon="1 s")
+    problem = orv_ocp.from_dict(raw)
+    orv = Solver(build_task(variant(problem, "orv"))).solve()
+    mvs_solver = Solver(build_task(variant(problem, "mvs")))
+    w = orv_to_mvs_guess(orv, mvs_solver)
+    assert np.all(w >= mvs_solver.nlp.lbw - 1e-12) and np.all(w <= mvs_solver.nlp.ubw + 1e-12)
+    Xo, Uo, _ = orv.nlp.unpack(orv.primal)
+    Xm, Um, _ = mvs_solver.nlp.unpack(w)
+    fo = np.array(orv.model.ode(Xo[:, :-1], Uo))
+    fm = np.array(mvs_solver.task.model.ode(Xm[:, :-1], Um))
+    # same pressure and load rates: the MVS reproduces the ORV's flows exactly
+    np.testing.assert_allclose(fm[2:], fo[1:], rtol=1e-9, atol=1e-6)
