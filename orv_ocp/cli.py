@@ -4,6 +4,7 @@ A failed run: exit code 1, with the failure written to the result file."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Callable, Sequence
@@ -74,13 +75,62 @@ def _cmd_solve(args) -> int:
     return EXIT_OK
 
 
+def _cmd_compare(args) -> int:
+    from .compare import compare
+    from .plots import plot_comparison
+    from .problem import shipped
+    from .results import write_atomic, write_json
+
+    problem = _load(args.problem or str(shipped("problems") / "compare_default.toml"))
+    result = compare(problem, semu=args.semu)
+    write_json(args.out / "compare.json", result.to_json())
+    write_atomic(args.out / "compare.md", result.markdown())
+    write_atomic(args.out / "compare.csv", result.csv_text())
+    if not args.no_plots:
+        plot_comparison(result.solutions, args.out, title=problem.name)
+    print(result.markdown(), end="")
+    print(f"wrote {args.out / 'compare.json'}, compare.md, compare.csv"
+          + ("" if args.no_plots else " and plots"))
+    if not result.success:
+        failed = [f"{k}: {s.status}" for k, s in result.solutions.items() if not s.success]
+        print(f"orv-ocp: compare failed: {'; '.join(failed)}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def _cmd_sweep(args) -> int:
+    from .plots import plot_sweep
+    from .sweep import load_sweep, run_sweep
+
+    sweep = load_sweep(args.sweep)
+    results = run_sweep(sweep, args.out, workers=args.workers, scheduler=args.scheduler,
+                        resume=args.resume, progress=not args.no_progress)
+    rows = results.rows()
+    if not args.no_plots:
+        plot_sweep(rows, sweep.grid, args.out)
+    failed = sum(r["success"] != "True" for r in rows)
+    print(f"{len(rows)} cases in {results.path} ({failed} failed)")
+    return EXIT_OK
+
+
+def _workers(value: str) -> int:
+    try:
+        k = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--workers must be a whole number >= 1 (got {value!r})") from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"--workers must be a whole number >= 1 (got {value!r})")
+    return k
+
+
 def _load(path: str):
     from .problem import load
 
     return load(path)
 
 
-COMMANDS: dict[str, Callable] = {"simulate": _cmd_simulate, "solve": _cmd_solve}
+COMMANDS: dict[str, Callable] = {"simulate": _cmd_simulate, "solve": _cmd_solve,
+                                 "compare": _cmd_compare, "sweep": _cmd_sweep}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -96,6 +146,21 @@ def build_parser() -> argparse.ArgumentParser:
     sol.add_argument("problem", help="problem file (TOML)")
     sol.add_argument("--out", type=_out_dir, required=True, help="output folder")
     sol.add_argument("--no-plots", action="store_true", help="write result.json only")
+    cmp_ = sub.add_parser("compare", help="solve one task for the ORV and the MVS and compare")
+    cmp_.add_argument("problem", nargs="?", help="problem file (default: the built-in "
+                      "problems/compare_default.toml)")
+    cmp_.add_argument("--out", type=_out_dir, required=True, help="output folder")
+    cmp_.add_argument("--semu", action="store_true", help="add a single equivalent motor unit")
+    cmp_.add_argument("--no-plots", action="store_true", help="tables only")
+    swp = sub.add_parser("sweep", help="solve a grid of cases, locally or on a Dask cluster")
+    swp.add_argument("sweep", help="sweep file (TOML: base, [grid])")
+    swp.add_argument("--out", type=_out_dir, required=True, help="output folder")
+    swp.add_argument("--workers", type=_workers, default=os.cpu_count() or 1,
+                     help="local worker processes (default: the cores)")
+    swp.add_argument("--scheduler", help="Dask scheduler address, tcp://HOST:PORT")
+    swp.add_argument("--resume", action="store_true", help="skip the cases already in results.csv")
+    swp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    swp.add_argument("--no-plots", action="store_true", help="results.csv only")
     return parser
 
 

@@ -5,11 +5,8 @@ problem file is solved once as ``system = "orv"`` and once as ``system = "mvs"``
 ``semu``, for a single equivalent motor unit: one FAM with the bundle's total cross-section).
 The MVS starts from the ORV optimum mapped onto its valves (``s_k = s - c_k``): with crossflow
 off and ideal spools that start is feasible with the ORV's objective, so the MVS optimum can
-never be worse.
-
-Status: the building blocks (variants, the ORV-to-MVS map, solving both and ranking the MVS
-starts) are here and tested; the ``orv-ocp compare`` command, its tables and plots, and the
-sweeps are not built yet.
+never be worse. (Should IPOPT not converge from there, the MVS is solved from its own
+feedforward too, and the lower objective is kept.)
 """
 
 from __future__ import annotations
@@ -155,12 +152,15 @@ def compare(problem: Problem, *, semu: bool = False, options: dict | None = None
     orv = Solver(build_task(variant(problem, "orv")), options=options).solve()
     solutions["orv"], seeds["orv"] = orv, "feedforward"
     mvs_solver = Solver(build_task(variant(problem, "mvs")), options=options)
-    attempts = {"feedforward": mvs_solver.solve()}
+    attempts = {}
     if orv.stats["return_status"] in SUCCESS:
         attempts["orv"] = mvs_solver.solve(guess=orv_to_mvs_guess(orv, mvs_solver))
-    # the best verified optimum, else the best converged one, else the ORV-seeded one
-    ranked = sorted(attempts.items(), key=lambda kv: (not kv[1].success,
-                    kv[1].stats["return_status"] not in SUCCESS, kv[1].objective))
+    if not attempts or attempts["orv"].stats["return_status"] not in SUCCESS:
+        attempts["feedforward"] = mvs_solver.solve()
+    # the lowest objective IPOPT converged to (its verification is reported, not ranked: a
+    # verified but worse local optimum would misstate what the MVS can do)
+    ranked = sorted(attempts.items(), key=lambda kv: (kv[1].stats["return_status"] not in SUCCESS,
+                                                      kv[1].objective))
     seeds["mvs"], solutions["mvs"] = ranked[0]
     attempts_json = {k: {"status": v.status, "objective": v.objective,
                          "supply_energy": v.energy["supply"]} for k, v in attempts.items()}

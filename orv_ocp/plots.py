@@ -124,3 +124,78 @@ def plot_tracking_error(run: Trajectory, reference: np.ndarray, path: Path, titl
         ax2.set_ylabel("crossflow power [W]", color="C4")
     ax.legend(loc="upper left")
     return _save(fig, path)
+
+
+def plot_comparison(solutions: dict, folder: Path, title: str = "") -> list[Path]:
+    """compare_tracking.png (force against the reference, per system), compare_energy.png
+    (meter-in, exhaust, crossflow and work bars per system) and compare_loss_vs_force.png
+    (throttling energy spent at each level of the reference force)."""
+    plt = _pyplot()
+    folder = Path(folder)
+    paths = []
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    first = next(iter(solutions.values()))
+    ax.plot(first.t, first.force_ref, "k--", lw=1.5, label="reference")
+    for name, sol in solutions.items():
+        ax.plot(sol.t, sol.signals["force"][0], lw=1.2, label=f"{name} ({sol.model.valve.spools} valve"
+                f"{'s' if sol.model.valve.spools > 1 else ''})")
+    ax.set(xlabel="time [s]", ylabel="force [N]", title=title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    paths.append(_save(fig, folder / "compare_tracking.png"))
+
+    keys = ("meter_in", "exhaust", "crossflow", "work")
+    fig, ax = plt.subplots(figsize=(6.4, 3.4))
+    width = 0.8 / len(solutions)
+    for i, (name, sol) in enumerate(solutions.items()):
+        ax.bar(np.arange(len(keys)) + (i - (len(solutions) - 1) / 2) * width,
+               [sol.energy[k] for k in keys], width, label=name)
+    ax.set_xticks(range(len(keys)), [k.replace("_", "-") for k in keys])
+    ax.set(ylabel="energy [J]", title=title)
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend()
+    paths.append(_save(fig, folder / "compare_energy.png"))
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.4))
+    for name, sol in solutions.items():
+        power = sol.signals["power"]
+        throttling = power[1] + power[2] + power[3]         # meter-in + exhaust + crossflow [W]
+        edges = np.linspace(sol.force_ref.min(), sol.force_ref.max(), 11)
+        idx = np.clip(np.digitize(sol.force_ref, edges) - 1, 0, len(edges) - 2)
+        dt = np.gradient(sol.t)
+        per_bin = np.bincount(idx, weights=throttling * dt, minlength=len(edges) - 1)
+        ax.plot(0.5 * (edges[1:] + edges[:-1]), per_bin, "o-", label=name)
+    ax.set(xlabel="reference force [N]", ylabel="throttling loss [J]", title=title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    paths.append(_save(fig, folder / "compare_loss_vs_force.png"))
+    return paths
+
+
+def plot_sweep(rows: list[dict], grid: dict, folder: Path) -> list[Path]:
+    """One sweep_<key>.png per swept parameter (other than the system): supply energy and
+    throttling loss [J] against it, one line per system (means over the other parameters,
+    successful cases only)."""
+    plt = _pyplot()
+    paths = []
+    for key, values in grid.items():
+        if key == "system":
+            continue
+        labels = [str(v) for v in values]
+        fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.4))
+        for system in sorted({r["system"] for r in rows}):
+            for ax, column in zip(axes, ("supply", "throttling")):
+                ys = []
+                for v in labels:
+                    sel = [float(r[column]) for r in rows if r["system"] == system
+                           and str(r[key]) == v and str(r["success"]) == "True" and r[column] != ""]
+                    ys.append(np.mean(sel) if sel else np.nan)
+                ax.plot(range(len(labels)), ys, "o-", label=system)
+        for ax, column in zip(axes, ("supply energy [J]", "throttling loss [J]")):
+            ax.set_xticks(range(len(labels)), labels)
+            ax.set(xlabel=key, ylabel=column)
+            ax.grid(alpha=0.3)
+            ax.legend()
+        safe = "".join(c if c.isalnum() else "_" for c in key)
+        paths.append(_save(fig, Path(folder) / f"sweep_{safe}.png"))
+    return paths

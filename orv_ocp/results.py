@@ -25,12 +25,20 @@ def _clean(value: Any) -> Any:
 
 def write_json(path: str | Path, document: dict) -> Path:
     """Write ``document`` to ``path`` atomically: readers see the old file or the whole new one."""
+    return write_atomic(path, lambda fh: json.dump(_clean(document), fh, indent=1, allow_nan=False))
+
+
+def write_atomic(path: str | Path, content) -> Path:
+    """Write text (a string, or a function of the open file) to ``path`` atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w") as fh:
-            json.dump(_clean(document), fh, indent=1, allow_nan=False)
+            if callable(content):
+                content(fh)
+            else:
+                fh.write(content)
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o666 & ~_umask())

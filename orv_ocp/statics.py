@@ -65,11 +65,14 @@ def hold(model: BundleModel, force: float, *, strict: bool = True) -> StaticStat
 
 
 def holding_spools(model: BundleModel, state: StaticState) -> list[float]:
-    """Spool positions [m] that hold ``state`` with every valve closed on the partial unit:
-    the ORV at the partial unit's switch point; each MVS valve at 0."""
+    """Spool positions [m] that hold ``state``: the ORV at the partial unit's switch point
+    (earlier ports open to supply, later ones to tank); each MVS valve where the ORV would put
+    it, ``(partial - k)(w + lap)``: recruited units open to supply, the partial one closed, the
+    rest open to tank. Both hold the same pressures, so ORV and MVS start alike."""
+    pitch = model.valve.ports.port_width + model.valve.ports.lap
     if model.system == "orv":
-        return [model.valve.switch_point(state.partial)]
-    return [0.0] * model.valve.spools
+        return [state.partial * pitch]
+    return [(state.partial - k) * pitch for k in range(model.units)]
 
 
 def rest_state(model: BundleModel, state: StaticState) -> np.ndarray:

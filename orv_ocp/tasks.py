@@ -2,8 +2,10 @@
 
 ``force-tracking``:  minimise  (1/T) int ((F - F_ref) / F_scale)^2 dt
                                + energy_weight * E_supply / E_scale
-                               + rate_weight * sum_k |du_k / u_scale|^2
-``min-energy``:      minimise  E_supply / E_scale + rate_weight * sum_k |du_k / u_scale|^2
+                               + (rate_weight / n_u) * sum_k |du_k / u_scale|^2
+``min-energy``:      minimise  E_supply / E_scale + (rate_weight / n_u) * sum_k |du_k / u_scale|^2
+The rate term is a mean over the n_u spools, so an ORV trajectory copied onto the MVS's n
+valves costs the same.
                      subject to |F - F_ref| <= tolerance at every grid point after t = 0.
 Both: optional ``end`` targets on named states, bounds on spool stroke, spool velocity or
 command, and pressures. E_scale = P_s * sum_k V_k(0), the energy to fill the bundle once.
@@ -192,7 +194,8 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
     x_scale = model.state_scale.copy()
     ocp = OptimalControlProblem(
         ode=model.ode, lagrange=lagrange, horizon=s.horizon, x_scale=x_scale, u_scale=u_scale,
-        x_lb=x_lb, x_ub=x_ub, u_lb=u_lb, u_ub=u_ub, r_size=1, rate_weight=s.rate_weight,
+        x_lb=x_lb, x_ub=x_ub, u_lb=u_lb, u_ub=u_ub, r_size=1,
+        rate_weight=s.rate_weight / len(model.controls),
         path=path, path_lb=path_lb, path_ub=path_ub, terminal=terminal,
         terminal_lb=terminal_lb, terminal_ub=terminal_ub, lagrange_terms=lagrange_terms,
         term_names=("squared_error", *ENERGY_KEYS))

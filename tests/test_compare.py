@@ -45,3 +45,45 @@ def test_orv_trajectory_maps_exactly_onto_the_mvs_without_crossflow():
     fm = np.array(mvs_solver.task.model.ode(Xm[:, :-1], Um))
     # same pressure and load rates: the MVS reproduces the ORV's flows exactly
     np.testing.assert_allclose(fm[2:], fo[1:], rtol=1e-9, atol=1e-6)
+
+
+def test_mvs_is_never_worse_without_crossflow():
+    # ideal spools, crossflow off: the MVS can copy any ORV trajectory, and starts from it
+    from orv_ocp.compare import compare
+    base = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")
+    raw = copy.deepcopy(base.raw)
+    raw["valve"]["crossflow"] = False
+    raw["ocp"].update(intervals=40, horizon="1 s")
+    result = compare(orv_ocp.from_dict(raw))
+    orv, mvs = result.solutions["orv"], result.solutions["mvs"]
+    assert orv.stats["return_status"] == "Solve_Succeeded"
+    assert mvs.objective <= orv.objective * (1 + 1e-6)
+    assert result.seeds["mvs"] == "orv"
+
+
+def test_compare_cli_runs_the_built_in_problem(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+    proc = subprocess.run([sys.executable, "-m", "orv_ocp.cli", "compare", "--out", str(tmp_path)],
+                          capture_output=True, text=True, env={**os.environ, "MPLBACKEND": "Agg"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = json.loads((tmp_path / "compare.json").read_text())
+    assert set(doc) == {"orv", "mvs"}
+    for system, valves in (("orv", 1), ("mvs", 3)):
+        d = doc[system]
+        for key in ("success", "status", "objective", "tracking_rmse", "energy", "efficiency",
+                    "valve_count", "solve_time_s"):
+            assert key in d, key
+        assert d["valve_count"] == valves and d["success"]
+        e = d["energy"]
+        residual = e["supply"] - e["tank_return"] - sum(e[k] for k in ("meter_in", "exhaust",
+                                                                        "crossflow", "work", "compression"))
+        assert abs(residual) < 1e-6 * e["supply"]
+    assert doc["mvs"]["energy"]["crossflow"] == 0 and doc["orv"]["energy"]["crossflow"] > 0
+    assert "| orv | 1 |" in proc.stdout and "| mvs | 3 |" in proc.stdout
+    assert (tmp_path / "compare.md").read_text().startswith("| system |")
+    assert (tmp_path / "compare.csv").read_text().startswith("system,")
+    for png in ("compare_tracking.png", "compare_energy.png", "compare_loss_vs_force.png"):
+        assert (tmp_path / png).stat().st_size > 5000
