@@ -14,8 +14,19 @@ from orv_ocp.solve import SUCCESS, Solver
 from orv_ocp.tasks import build_task, parse_settings
 
 
+PROBLEM = {
+    "name": "warm_start_family", "system": "orv", "units": 2,
+    "supply": {"pressure": "0.6 MPa"},
+    "load": {"kind": "mass-spring", "mass": "1 kg", "stiffness": "50000 N/m",
+             "damping": "2000 N s/m"},
+    "ocp": {"objective": "force-tracking", "horizon": "2 s", "intervals": 100,
+            "reference": {"kind": "sine", "mean": "140 N", "amplitude": "50 N",
+                          "frequency": "0.5 Hz"}},
+}
+
+
 def main() -> None:
-    problem = orv_ocp.load(orv_ocp.problem.shipped("problems") / "orv_force_tracking.toml")
+    problem = orv_ocp.from_dict(PROBLEM)
     base = parse_settings(problem)
     previous = None
     for amplitude in (50.0, 60.0, 70.0, 80.0, 90.0):

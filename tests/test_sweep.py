@@ -6,7 +6,6 @@ import signal
 import subprocess
 import sys
 import time
-import tomllib
 
 import pytest
 
@@ -42,6 +41,10 @@ def test_every_case_once_books_close_and_failures_are_rows(tmp_path):
     rows = _rows(tmp_path / "out" / "results.csv")
     assert sorted(r["case"] for r in rows) == sorted(c for c, _ in sweep.cases())
     assert len(rows) == 8
+    from orv_ocp.plots import plot_sweep
+    pngs = plot_sweep(rows, sweep.grid, tmp_path / "out")
+    assert [p.name for p in pngs] == ["sweep_supply_pressure.png", "sweep_units.png"]
+    assert all(p.stat().st_size > 5000 for p in pngs)
     bad = [r for r in rows if r["units"] == "0"]
     assert len(bad) == 4 and all(r["success"] == "False" and
                                  r["status"] == "error: units must be at least 1 (got 0)" for r in bad)
