@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+
+import numpy as np
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -113,6 +115,42 @@ def _cmd_sweep(args) -> int:
     return EXIT_OK
 
 
+def _cmd_mpc(args) -> int:
+    from .mpc.controller import run_closed_loop
+    from .plots import plot_mpc
+    from .results import write_json
+
+    problem = _load(args.problem)
+    run = run_closed_loop(problem, solver=args.solver)
+    path = write_json(args.out / "result.json", run.to_json())
+    if not args.no_plots:
+        plot_mpc(run, args.out, title=f"{problem.name} ({run.solver})")
+    st = run.step_times
+    print(f"{problem.name}: closed loop {run.t[-1]:g} s, {len(st)} steps ({run.solver}), tracking "
+          f"RMSE {run.tracking_rmse:.3g} N; step median {1e3 * np.median(st):.3g} ms, p95 "
+          f"{1e3 * np.percentile(st, 95):.3g} ms, {run.qp_failures} fallbacks; wrote {path}")
+    return EXIT_OK
+
+
+def _cmd_codegen(args) -> int:
+    from .mpc.codegen import generate
+    from .mpc.controller import MPC
+
+    problem = _load(args.problem)
+    mpc = MPC(problem, solver="rti")
+    x0 = mpc.initial_state()
+    # the example: the first sample at which the reference moves (so the step does something)
+    ts = np.arange(0.0, mpc.settings.duration, mpc.settings.rti.sample_time)
+    moved = np.abs(mpc.settings.reference(ts) - mpc.settings.reference(0.0)) > 0.05 * mpc.settings.rti.force_scale
+    t0 = ts[np.argmax(moved)] - mpc.settings.rti.horizon * mpc.settings.rti.sample_time / 2 if moved.any() else 0.0
+    ref = np.asarray(mpc.settings.reference(max(t0, 0.0) + mpc.horizon_times), float)
+    w = np.zeros(mpc.settings.rti.horizon * len(mpc.model.controls))
+    paths = generate(mpc.step_function, {"x": x0, "ref": ref, "w": w}, args.out,
+                     compile=not args.no_compile)
+    print(f"{problem.name}: wrote " + ", ".join(p.name for p in paths.values()) + f" in {args.out}")
+    return EXIT_OK
+
+
 def _workers(value: str) -> int:
     try:
         k = int(value)
@@ -130,7 +168,8 @@ def _load(path: str):
 
 
 COMMANDS: dict[str, Callable] = {"simulate": _cmd_simulate, "solve": _cmd_solve,
-                                 "compare": _cmd_compare, "sweep": _cmd_sweep}
+                                 "compare": _cmd_compare, "sweep": _cmd_sweep, "mpc": _cmd_mpc,
+                                 "codegen": _cmd_codegen}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -161,6 +200,15 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--resume", action="store_true", help="skip the cases already in results.csv")
     swp.add_argument("--no-progress", action="store_true", help="no progress bar")
     swp.add_argument("--no-plots", action="store_true", help="results.csv only")
+    mpc = sub.add_parser("mpc", help="run the [mpc] controller in closed loop against the plant")
+    mpc.add_argument("problem", help="problem file (TOML) with an [mpc] table")
+    mpc.add_argument("--out", type=_out_dir, required=True, help="output folder")
+    mpc.add_argument("--solver", choices=("rti", "ipopt"), help="override [mpc] solver")
+    mpc.add_argument("--no-plots", action="store_true", help="write result.json only")
+    cg = sub.add_parser("codegen", help="generate standalone C for the MPC step")
+    cg.add_argument("problem", help="problem file (TOML) with an [mpc] table")
+    cg.add_argument("--out", type=_out_dir, required=True, help="output folder")
+    cg.add_argument("--no-compile", action="store_true", help="do not build libmpc_step.so")
     return parser
 
 

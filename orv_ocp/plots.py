@@ -199,3 +199,24 @@ def plot_sweep(rows: list[dict], grid: dict, folder: Path) -> list[Path]:
         safe = "".join(c if c.isalnum() else "_" for c in key)
         paths.append(_save(fig, Path(folder) / f"sweep_{safe}.png"))
     return paths
+
+
+def plot_mpc(run, folder: Path, title: str = "") -> list[Path]:
+    """mpc_tracking.png (closed-loop force against the reference) and mpc_step_time.png (a
+    histogram of the controller's step times), plus the standard spool and pressure plots."""
+    plt = _pyplot()
+    folder = Path(folder)
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    ax.plot(run.t, run.force_ref, "r--", lw=1.5, label="reference")
+    ax.plot(run.t, run.signals["force"][0], "k", lw=1.2, label="closed loop")
+    ax.set(xlabel="time [s]", ylabel="force [N]", title=title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    paths = [_save(fig, folder / "mpc_tracking.png")]
+    fig, ax = plt.subplots(figsize=(6.4, 3.2))
+    ax.hist(1e3 * run.step_times, bins=50, color="C0")
+    ax.set(xlabel="step time [ms]", ylabel="steps", title=title)
+    ax.grid(alpha=0.3)
+    paths.append(_save(fig, folder / "mpc_step_time.png"))
+    return paths + [plot_spool(run, folder / "spool.png", title),
+                    plot_pressures(run, folder / "pressure.png", title)]

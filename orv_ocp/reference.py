@@ -67,9 +67,9 @@ def peak(ref: Reference, horizon: float) -> float:
     return float(np.max(np.abs(ref(np.linspace(0.0, horizon, 2001)))))
 
 
-def parse_reference(value, base: Path | None) -> Reference:
-    """The ``[ocp] reference`` table: ``kind`` = "sine" | "steps" | "csv"."""
-    sec = Section("ocp.reference", value)
+def parse_reference(value, base: Path | None, section: str = "ocp.reference") -> Reference:
+    """A ``reference`` table (of ``[ocp]`` or ``[mpc]``): ``kind`` = "sine" | "steps" | "csv"."""
+    sec = Section(section, value)
     kind = sec.choice("kind", ("sine", "steps", "csv"))
     if kind == "sine":
         ref = Sine(sec.quantity("mean", "force"), sec.quantity("amplitude", "force"),
@@ -78,46 +78,47 @@ def parse_reference(value, base: Path | None) -> Reference:
         times, values = sec.raw("times"), sec.raw("values")
         if not isinstance(times, list) or not isinstance(values, list) or not times \
                 or len(times) != len(values):
-            raise ProblemError("[ocp.reference] times and values must be lists of equal, "
+            raise ProblemError(f"[{section}] times and values must be lists of equal, "
                                f"non-zero length (got {times!r} and {values!r})")
-        ts = [Section("ocp.reference", {"times": t}).quantity("times", "time") for t in times]
-        vs = [Section("ocp.reference", {"values": v}).quantity("values", "force") for v in values]
+        ts = [Section(section, {"times": t}).quantity("times", "time") for t in times]
+        vs = [Section(section, {"values": v}).quantity("values", "force") for v in values]
         if any(b <= a for a, b in zip(ts, ts[1:])):
-            raise ProblemError(f"[ocp.reference] times must increase (got {times!r})")
+            raise ProblemError(f"[{section}] times must increase (got {times!r})")
         rise = sec.nonnegative("rise_time", "time", 0.05)
         if any(b - a < rise for a, b in zip(ts, ts[1:])):
-            raise ProblemError(f"[ocp.reference] rise_time must be shorter than the gaps between "
+            raise ProblemError(f"[{section}] rise_time must be shorter than the gaps between "
                                f"times (got {rise:g} s)")
         ref = Steps(tuple(ts), tuple(vs), rise)
     else:
-        ref = _read_csv(sec.text("path"), base)
+        ref = _read_csv(sec.text("path"), base, section)
     sec.done()
     return ref
 
 
-def _read_csv(path_text: str, base: Path | None) -> Table:
+def _read_csv(path_text: str, base: Path | None, section: str) -> Table:
     path = Path(path_text)
     if not path.is_absolute() and base is not None:
         path = base / path
     try:
         rows = list(csv.reader(path.read_text().splitlines()))
     except OSError as exc:
-        raise ProblemError(f"[ocp.reference] path {path_text!r} cannot be read ({exc.strerror})") from None
-    data = []
+        raise ProblemError(f"[{section}] path {path_text!r} cannot be read ({exc.strerror})") from None
+    data, header_seen = [], False
     for i, row in enumerate(rows):
         if not row or row[0].lstrip().startswith("#"):
             continue
         try:
             t, f = float(row[0]), float(row[1])
         except (ValueError, IndexError):
-            if i == 0:
+            if not data and not header_seen:
+                header_seen = True
                 continue   # a header
-            raise ProblemError(f"[ocp.reference] {path_text!r} line {i + 1} must be 't, force' "
+            raise ProblemError(f"[{section}] {path_text!r} line {i + 1} must be 't, force' "
                                f"numbers in s and N (got {','.join(row)!r})") from None
         if not (math.isfinite(t) and math.isfinite(f)):
-            raise ProblemError(f"[ocp.reference] {path_text!r} line {i + 1} must be finite")
+            raise ProblemError(f"[{section}] {path_text!r} line {i + 1} must be finite")
         data.append((t, f))
     if len(data) < 2 or any(b[0] <= a[0] for a, b in zip(data, data[1:])):
-        raise ProblemError(f"[ocp.reference] {path_text!r} must hold at least 2 rows with "
+        raise ProblemError(f"[{section}] {path_text!r} must hold at least 2 rows with "
                            "increasing times")
     return Table(tuple(d[0] for d in data), tuple(d[1] for d in data))

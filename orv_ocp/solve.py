@@ -144,15 +144,17 @@ class Solver:
 
     def solve(self, *, warm_start: dict | None = None, guess: np.ndarray | None = None,
               x0: np.ndarray | None = None, u_prev: np.ndarray | None = None,
+              reference: tuple[np.ndarray, np.ndarray] | None = None,
               verify: bool = True) -> Solution:
         """Solve from the task's initial state (or ``x0``, SI). Start from ``warm_start``
         (:meth:`Solution.warm_start`: primal and dual), or from a primal ``guess`` (a decision
         vector, e.g. ``solver.nlp.pack(X, U, Xc)``), or from the feedforward.
-        ``u_prev``: the control before t = 0 (for the rate term)."""
+        ``u_prev``: the control before t = 0 (for the rate term); ``reference``: F_ref at the
+        collocation points (1, N, d) and grid points (1, N) instead of the task's own (MPC)."""
         task, nlp = self.task, self.nlp
         x0 = task.x0 if x0 is None else np.asarray(x0, float)
         u_prev = np.zeros(task.ocp.nu) if u_prev is None else np.asarray(u_prev, float)
-        rc, rg = self.reference_samples()
+        rc, rg = self.reference_samples() if reference is None else reference
         p = nlp.parameters(x0, u_prev, rc, rg)
         guess_time = 0.0
         if warm_start is not None:

@@ -1,0 +1,1 @@
+"""Model predictive control: receding-horizon force tracking, and its embedded C step."""

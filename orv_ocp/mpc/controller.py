@@ -1,0 +1,209 @@
+"""Receding-horizon force tracking in closed loop against the plant (CVODES).
+
+Two solver paths for the same task: ``"rti"`` (the embedded step of :mod:`.rti`, the one that
+code-generates) and ``"ipopt"`` (the collocation NLP over the horizon, warm-started from the
+previous step). The plant may differ from the controller's model (``[mpc.plant]``: dotted
+problem keys, as in a sweep), and pressures may be measured with noise.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ..checks import Section
+from ..errors import ProblemError
+from ..physics.bundle import BundleModel
+from ..physics.energy import ENERGY_KEYS
+from ..problem import Problem, from_dict
+from ..reference import Reference, parse_reference, peak
+from ..solve import Solver
+from ..statics import hold, rest_state
+from ..sweep import apply
+from ..tasks import build_task, parse_settings
+from ..trajectory import Trajectory
+from .rti import RTISettings, build_rti_step
+
+SOLVERS = ("rti", "ipopt")
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """The validated ``[mpc]`` table, SI units."""
+
+    duration: float
+    rti: RTISettings
+    reference: Reference
+    solver: str
+    noise_pressure: float
+    seed: int
+    plant: dict
+
+
+def parse_mpc(problem: Problem) -> MPCSettings:
+    raw = problem.raw.get("mpc")
+    if raw is None:
+        raise ProblemError("[mpc] is required for MPC (missing)")
+    sec = Section("mpc", raw)
+    if not problem.model_has_force:
+        raise ProblemError(f"[mpc] needs a load with a force (got [load] kind = {problem.load.kind!r})")
+    duration = sec.positive("duration", "time")
+    reference = parse_reference(sec.raw("reference"), problem.source.parent if problem.source else None,
+                                "mpc.reference")
+    rti = RTISettings(
+        horizon=sec.integer("horizon", 20, minimum=1, maximum=200),
+        sample_time=sec.positive("sample_time", "time", "1 ms"),
+        force_scale=sec.positive("force_scale", "force", max(peak(reference, duration), 1.0)),
+        rate_weight=sec.nonnegative("rate_weight", "dimensionless", 1e-2),
+        guidance_weight=sec.nonnegative("guidance_weight", "dimensionless", 0.1),
+        degree=sec.integer("radau_degree", 2, minimum=1, maximum=9),
+        newton=sec.integer("newton_iterations", 3, minimum=1, maximum=20),
+    )
+    plant = sec.raw("plant", {})
+    if not isinstance(plant, dict):
+        raise ProblemError(f"[mpc.plant] must be a table of dotted problem keys (got {plant!r})")
+    settings = MPCSettings(duration=duration, rti=rti, reference=reference,
+                           solver=sec.choice("solver", SOLVERS, "rti"),
+                           noise_pressure=sec.nonnegative("noise_pressure", "pressure", 0.0),
+                           seed=sec.integer("seed", 0), plant=dict(plant))
+    sec.done()
+    return settings
+
+
+def plant_step(model: BundleModel, h: float) -> ca.Function:
+    """CVODES over one sample with the control held: (x0, u) -> (x(h), energy books over it)."""
+    z, u = ca.SX.sym("z", len(model.states)), ca.SX.sym("u", len(model.controls))
+    S = ca.DM(model.state_scale)
+    dae = {"x": z, "p": u, "ode": model.ode(S * z, u) / S,
+           "quad": model.signals(x=S * z, u=u)["power"]}
+    F = ca.integrator("plant", "cvodes", dae, 0.0, h,
+                      {"abstol": 1e-9, "reltol": 1e-7, "max_order": 2, "quad_err_con": True})
+    x0, u0 = ca.MX.sym("x0", len(model.states)), ca.MX.sym("u", len(model.controls))
+    out = F(x0=x0 / S, p=u0)
+    return ca.Function("plant_step", [x0, u0], [out["xf"] * S, out["qf"]])
+
+
+@dataclass
+class ClosedLoop(Trajectory):
+    """A closed-loop run: the plant's trajectory, the reference, and the controller's record."""
+
+    problem: Problem | None = None
+    force_ref: np.ndarray | None = None
+    step_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    qp_failures: int = 0
+    solver: str = "rti"
+
+    @property
+    def tracking_rmse(self) -> float:
+        return float(np.sqrt(np.mean((self.signals["force"][0][1:] - self.force_ref[1:]) ** 2)))
+
+    def to_json(self) -> dict:
+        p = self.problem
+        st = self.step_times
+        return {
+            "problem": p.name, "system": p.system, "units": p.units, "command": "mpc",
+            "status": "ok", "success": True, **self.trajectories(),
+            "force_ref": self.force_ref.tolist(), "tracking_rmse": self.tracking_rmse,
+            "energy": self.energy, "energy_summary": self.energy_summary(),
+            "mpc": {"step_time_s": {"median": float(np.median(st)), "p95": float(np.percentile(st, 95)),
+                                    "max": float(np.max(st))},
+                    "solver": self.solver, "qp_failures": self.qp_failures, "steps": int(len(st))},
+            "solver": {"name": self.solver, "iterations": None, "time_s": float(np.sum(st)),
+                       "return_status": "ok"},
+            "parameters": p.parameters(),
+        }
+
+
+class MPC:
+    """Receding-horizon force tracking of ``problem`` (its ``[mpc]`` table)."""
+
+    def __init__(self, problem: Problem, settings: MPCSettings | None = None, *,
+                 solver: str | None = None):
+        self.problem = problem
+        self.settings = s = settings or parse_mpc(problem)
+        self.solver = solver or s.solver
+        if self.solver not in SOLVERS:
+            raise ProblemError(f"solver must be one of 'rti', 'ipopt' (got {self.solver!r})")
+        self.model = problem.model()
+        N, h = s.rti.horizon, s.rti.sample_time
+        self.horizon_times = h * np.arange(1, N + 1)
+        if self.solver == "rti":
+            self.step_function = build_rti_step(self.model, s.rti)
+        else:
+            ocp = dict(problem.raw.get("ocp", {}))
+            ocp.update(objective="force-tracking", horizon=N * h, intervals=N, degree=2,
+                       reference={"kind": "sine", "mean": 0.0, "amplitude": 0.0, "frequency": 0.0},
+                       initial="reference", feedforward=False, rate_weight=s.rti.rate_weight,
+                       force_scale=s.rti.force_scale, crossflow_gate=problem.valve.crossflow_gate,
+                       crossflow_width=problem.valve.crossflow_width, opening_smoothing=0.0)
+            task = build_task(problem, parse_settings(problem, ocp))
+            self.nlp_solver = Solver(task, options={"max_iter": 100})
+        self.warm = None
+
+    def initial_state(self) -> np.ndarray:
+        return rest_state(self.model, hold(self.model, float(self.settings.reference(0.0))))
+
+    def step(self, x: np.ndarray, t: float) -> tuple[np.ndarray, bool]:
+        """The control to apply at time t [s] from the measured state x; and whether the
+        solver's step was good (False: the fallback, holding the spool, was applied)."""
+        ref = np.asarray(self.settings.reference(t + self.horizon_times), float)
+        nu = len(self.model.controls)
+        if self.solver == "rti":
+            w = np.zeros(self.settings.rti.horizon * nu) if self.warm is None else self.warm
+            u, w_next, ok = self.step_function(x, ref, w)
+            self.warm = np.array(w_next).ravel()
+            return np.array(u).ravel(), bool(float(ok))
+        nlp = self.nlp_solver.nlp
+        rc = np.asarray(self.settings.reference(t + nlp.t_colloc), float)[None]
+        rg = ref[None]
+        sol = self.nlp_solver.solve(x0=x, reference=(rc, rg), verify=False,
+                                    warm_start=self.warm.warm_start() if self.warm else None)
+        ok = sol.stats["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        if not ok:
+            return np.zeros(nu), False
+        self.warm = sol
+        return sol.controls_grid[:, 0], True
+
+
+def run_closed_loop(problem: Problem, *, solver: str | None = None,
+                    settings: MPCSettings | None = None) -> ClosedLoop:
+    """Simulate the MPC against the plant for ``[mpc] duration``."""
+    mpc = MPC(problem, settings, solver=solver)
+    s = mpc.settings
+    plant_problem = from_dict(apply(problem.raw, s.plant), source=problem.source) if s.plant else problem
+    plant_model = plant_problem.model()
+    if len(plant_model.states) != len(mpc.model.states):
+        raise ProblemError("[mpc.plant] must keep the system, units, spool and load kind")
+    step = plant_step(plant_model, s.rti.sample_time)
+    rng = np.random.default_rng(s.seed)
+    steps = int(round(s.duration / s.rti.sample_time))
+    x = mpc.initial_state()
+    pidx = [mpc.model.index(f"pressure_{k + 1}") for k in range(mpc.model.units)]
+    states, controls, books, times = [x], [], [np.zeros(len(ENERGY_KEYS))], []
+    failures = 0
+    for k in range(steps):
+        measured = x.copy()
+        if s.noise_pressure > 0:
+            measured[pidx] += rng.normal(0.0, s.noise_pressure, len(pidx))
+        start = time.perf_counter()
+        u, ok = mpc.step(measured, k * s.rti.sample_time)
+        times.append(time.perf_counter() - start)
+        failures += not ok
+        xn, q = step(x, u)
+        x = np.array(xn).ravel()
+        states.append(x)
+        controls.append(u)
+        books.append(books[-1] + np.array(q).ravel())
+    controls.append(controls[-1])
+    t = s.rti.sample_time * np.arange(steps + 1)
+    books = np.array(books).T
+    return ClosedLoop(model=plant_model, t=t, states=np.array(states).T,
+                      controls=np.array(controls).T,
+                      energy_t={key: books[i] for i, key in enumerate(ENERGY_KEYS)},
+                      problem=problem, force_ref=np.asarray(s.reference(t), float),
+                      step_times=np.array(times), qp_failures=failures, solver=mpc.solver)
+
+

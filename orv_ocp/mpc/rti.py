@@ -1,0 +1,127 @@
+"""The embedded MPC step: real-time iteration, Gauss-Newton, condensed onto the controls.
+
+One SQP iteration per sample. The horizon's states are eliminated by simulating the controls
+through an implicit Radau IIA step per interval (condensing: the dense Jacobian of the
+predicted forces with respect to the N nu controls, by AD through the unrolled steps); the
+Gauss-Newton QP in the control increments, with the box bounds on the controls and the linear
+bounds on an ideal spool's position, is solved by qrqp. Everything is one CasADi Function of
+SX pieces, so it code-generates into plain C.
+
+    mpc_step(x [nx], ref [N], w [N nu]) -> (u [nu], w_next [N nu], qp_ok [1])
+
+``w`` is the warm start (the previous step's shifted controls); ``qp_ok`` is 0 when the QP
+returned no finite step, and the step then falls back to holding the spool (zero velocity for
+an ideal spool, the command that holds the current position for a dynamic one).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..physics.bundle import BundleModel
+from ..physics.spool import IdealSpool
+from .radau import radau_step
+
+
+@dataclass(frozen=True)
+class RTISettings:
+    """``horizon`` N intervals of ``sample_time`` [s]; ``force_scale`` [N]; ``rate_weight`` on
+    squared scaled control increments; ``damping`` (Levenberg-Marquardt) on the step;
+    ``degree`` stages and ``newton`` iterations per Radau IIA step; ``qp_iterations`` for
+    qrqp."""
+
+    horizon: int = 20
+    sample_time: float = 1e-3
+    force_scale: float = 100.0
+    rate_weight: float = 1e-4
+    guidance_weight: float = 0.1
+    damping: float = 1e-6
+    degree: int = 2
+    newton: int = 3
+    qp_iterations: int = 50
+
+
+def build_rti_step(model: BundleModel, s: RTISettings) -> ca.Function:
+    """The MPC step function (see the module docstring)."""
+    nx, nu, N = len(model.states), len(model.controls), s.horizon
+    step = radau_step(model.ode, model.state_scale, s.sample_time, degree=s.degree, newton=s.newton)
+    force = ca.Function("force", [model.x, model.u], [model.signals(x=model.x, u=model.u)["force"]])
+    ideal = isinstance(model.spool, IdealSpool)
+    u_scale = 10.0 * model.valve.ports.port_width if ideal else 1.0
+    bound = model.spool.max_rate if ideal else 1.0
+
+    per = len(model.spool.states_per_spool)
+    x0, ref, w = ca.MX.sym("x", nx), ca.MX.sym("ref", N), ca.MX.sym("w", N * nu)
+    U = ca.reshape(w, nu, N)
+    X = step.mapaccum("horizon", N)(x0, U)                       # states at t_1 .. t_N
+    F = force.map(N)(X, U)
+    r_track = ((F - ref.T) / s.force_scale).T / np.sqrt(N)
+    dU = (U[:, 1:] - U[:, :-1]) / u_scale
+    r_rate = np.sqrt(s.rate_weight) * ca.vec(dU)
+    # guidance: a weak pull of each spool towards where the static inverse of the force map
+    # holds ref (the partial unit's switch point): where no flow responds to the spool (a unit at
+    # supply pressure, the next one open to tank) it is the only gradient, so RTI recruits
+    S_pos = ca.vertcat(*[X[j * per, :] for j in range(nu)])               # (nu, N)
+    target = ca.horzcat(*[hold_spools(model, x0, ref[k]) for k in range(N)])
+    r_guide = np.sqrt(s.guidance_weight / N) * ca.vec(S_pos - target) / model.valve.ports.port_width
+    r = ca.vertcat(r_track, r_rate, r_guide)
+    J = ca.jacobian(r, w)
+    H = J.T @ J + s.damping * ca.DM.eye(N * nu)
+    g = J.T @ r
+    if ideal:      # spool positions s_k = s_0 + h cumsum(u): linear in the controls
+        low, high = model.valve.stroke if model.system == "orv" else _mvs_stroke(model)
+        L = np.kron(np.tril(np.ones((N, N))), np.eye(nu)) * s.sample_time
+        A = ca.DM(L)
+        s0 = ca.vertcat(*[x0[j * per] for j in range(nu)])
+        pos = ca.repmat(s0, N, 1) + A @ w
+        lba, uba = low - pos, high - pos
+    else:
+        A = ca.DM(0, N * nu)
+        lba = uba = ca.DM(0, 1)
+    qp = ca.conic("qp", "qrqp", {"h": ca.Sparsity.dense(N * nu, N * nu), "a": A.sparsity()},
+                  {"max_iter": s.qp_iterations, "print_iter": False, "print_header": False,
+                   "print_info": False, "error_on_fail": False})
+    sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=-bound - w, ubx=bound - w)
+    du = sol["x"]
+    # a usable step: finite data in, finite step out (NaN fails every comparison)
+    checks = ca.vertcat(du, g, ca.vec(x0))
+    finite = ca.mmin(ca.fabs(checks) < 1e12)
+    u_new = w + du
+    if ideal:
+        hold = ca.DM.zeros(N * nu)
+    else:
+        hold = ca.repmat(ca.vertcat(*[x0[j * per] for j in range(nu)]) / model.spool.gain, N, 1)
+    u_new = ca.if_else(finite, u_new, hold)
+    u0 = u_new[:nu]
+    w_next = ca.vertcat(u_new[nu:], u_new[-nu:])
+    return ca.Function("mpc_step", [x0, ref, w], [u0, w_next, ca.if_else(finite, 1, 0)],
+                       ["x", "ref", "w"], ["u", "w_next", "qp_ok"])
+
+
+def hold_spools(model: BundleModel, x, force, sharpness: float = 0.02):
+    """Smooth static inverse (cf. :func:`orv_ocp.statics.holding_spools`): the spool
+    positions that hold ``force`` [N] with units recruited in order, at the measured
+    contraction; a unit counts as recruited through a sigmoid of width ``sharpness`` of its
+    reach."""
+    pitch = model.valve.ports.port_width + model.valve.ports.lap
+    idx = [model.index(n) for n in ("contraction",) if n in model.state_names]
+    contraction = x[idx[0]] if idx else getattr(model.load, "contraction", 0.0)
+    reach = [model.supply_pressure * f.volume_gradient(contraction / f.length) for f in model.fams]
+    full, below = [], 0
+    for cap in reach:
+        below = below + cap
+        full.append(0.5 * (1 + ca.tanh((force - below) / (sharpness * cap))))
+    if model.system == "orv":
+        return pitch * sum(full)
+    # MVS: recruited units open to supply, the partial one closed, the rest open to tank
+    started = [1.0] + full[:-1]
+    return ca.vertcat(*[model.valve.ports.port_width * (full[k] + started[k] - 1)
+                        for k in range(model.units)])
+
+
+def _mvs_stroke(model: BundleModel) -> tuple[float, float]:
+    reach = model.units * (model.valve.ports.port_width + model.valve.ports.lap)
+    return -reach, reach
