@@ -163,18 +163,22 @@ class Problem:
         }
 
 
+def read_toml(path: str | Path, what: str) -> dict:
+    """A TOML file's table; ``what`` names it in the one-line error ("problem file 'x.toml'")."""
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ProblemError(f"{what} cannot be read ({exc.strerror})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ProblemError(f"{what} is not valid TOML ({exc})") from None
+
+
 def load(path: str | Path) -> Problem:
     """Read and validate a problem file. Raises :class:`ProblemError` (one line)."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ProblemError(f"problem file {str(path)!r} cannot be read ({exc.strerror})") from None
-    try:
-        table = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ProblemError(f"problem file {str(path)!r} is not valid TOML ({exc})") from None
-    return from_dict(table, source=path)
+    return from_dict(read_toml(path, f"problem file {str(path)!r}"), source=path)
 
 
 def from_dict(table: dict, *, source: Path | None = None) -> Problem:

@@ -22,7 +22,6 @@ import itertools
 import json
 import os
 import time
-import tomllib
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
@@ -66,13 +65,10 @@ def case_id(params: dict) -> str:
 
 
 def load_sweep(path: str | Path) -> Sweep:
+    from .problem import read_toml
+
     path = Path(path)
-    try:
-        table = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ProblemError(f"sweep file {str(path)!r} cannot be read ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ProblemError(f"sweep file {str(path)!r} is not valid TOML ({exc})") from None
+    table = read_toml(path, f"sweep file {str(path)!r}")
     unknown = sorted(set(table) - {"base", "grid"})
     if unknown:
         raise ProblemError(f"sweep file has an unknown key {unknown[0]!r} (known: base, grid)")
@@ -80,12 +76,7 @@ def load_sweep(path: str | Path) -> Sweep:
     if not isinstance(base, str):
         raise ProblemError(f"base must be the path of a problem file (got {base!r})")
     base_path = Path(base) if Path(base).is_absolute() else path.parent / base
-    try:
-        base_table = tomllib.loads(base_path.read_text())
-    except OSError as exc:
-        raise ProblemError(f"base {base!r} cannot be read ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ProblemError(f"base {base!r} is not valid TOML ({exc})") from None
+    base_table = read_toml(base_path, f"base {base!r}")
     grid = table.get("grid")
     if not isinstance(grid, dict) or not grid:
         raise ProblemError(f"[grid] must be a table of dotted problem keys to value lists (got {grid!r})")
