@@ -124,11 +124,6 @@ class Problem:
         """Whether the load takes a force (isometric, mass-spring), so force can be tracked."""
         return self.load.kind != "free"
 
-    @property
-    def spools(self) -> int:
-        """Number of spools: 1 for the ORV, one per unit for the MVS."""
-        return 1 if self.system == "orv" else self.units
-
     def model(self, **valve_overrides: Any) -> BundleModel:
         """The physical model (CasADi). ``valve_overrides`` replace :class:`ValveSpec` fields,
         e.g. ``crossflow_gate="smooth"`` for an NLP."""
