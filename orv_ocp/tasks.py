@@ -211,10 +211,7 @@ def state_bounds(model: BundleModel, s: OCPSettings) -> tuple[np.ndarray, np.nda
     lo, hi = [], []
     stroke = model.valve.stroke
     if model.system == "mvs":
-        # an MVS spool may overtravel (its openings saturate) as far as an ORV spool of the same
-        # units travels, so that every ORV trajectory maps onto the MVS: s_k = s - c_k
-        reach = model.units * (model.valve.ports.port_width + model.valve.ports.lap)
-        stroke = (-reach, reach)
+        stroke = model.valve.overtravel_stroke
     for v in model.states:
         base = v.name.split("_")[0] if v.name.startswith("pressure") else v.name.rstrip("_0123456789")
         if base == "spool":

@@ -72,7 +72,7 @@ def build_rti_step(model: BundleModel, s: RTISettings) -> ca.Function:
     H = J.T @ J + s.damping * ca.DM.eye(N * nu)
     g = J.T @ r
     if ideal:      # spool positions s_k = s_0 + h cumsum(u): linear in the controls
-        low, high = model.valve.stroke if model.system == "orv" else _mvs_stroke(model)
+        low, high = model.valve.stroke if model.system == "orv" else model.valve.overtravel_stroke
         L = np.kron(np.tril(np.ones((N, N))), np.eye(nu)) * s.sample_time
         A = ca.DM(L)
         s0 = ca.vertcat(*[x0[j * per] for j in range(nu)])
@@ -109,7 +109,7 @@ def hold_spools(model: BundleModel, x, force, sharpness: float = 0.02):
     pitch = model.valve.ports.port_width + model.valve.ports.lap
     idx = [model.index(n) for n in ("contraction",) if n in model.state_names]
     contraction = x[idx[0]] if idx else getattr(model.load, "contraction", 0.0)
-    reach = [model.supply_pressure * f.volume_gradient(contraction / f.length) for f in model.fams]
+    reach = [f.force(model.supply_pressure, contraction / f.length) for f in model.fams]
     full, below = [], 0
     for cap in reach:
         below = below + cap
@@ -120,8 +120,3 @@ def hold_spools(model: BundleModel, x, force, sharpness: float = 0.02):
     started = [1.0] + full[:-1]
     return ca.vertcat(*[model.valve.ports.port_width * (full[k] + started[k] - 1)
                         for k in range(model.units)])
-
-
-def _mvs_stroke(model: BundleModel) -> tuple[float, float]:
-    reach = model.units * (model.valve.ports.port_width + model.valve.ports.lap)
-    return -reach, reach

@@ -138,6 +138,14 @@ class MVS:
         reach = self.ports.port_width + 0.5 * self.ports.lap
         return (-reach, reach)
 
+    @property
+    def overtravel_stroke(self) -> tuple[float, float]:
+        """Range [m] an MVS spool may travel in an OCP, beyond full opening (where its openings
+        saturate): as far as an ORV spool of as many units, so that every ORV trajectory maps
+        onto the MVS as ``s_k = s - c_k``."""
+        reach = self.units * (self.ports.port_width + self.ports.lap)
+        return (-reach, reach)
+
     def openings(self, spool: Sequence) -> tuple[list, list]:
         """Supply and tank openings [m] of every unit's valve for spool positions ``spool``."""
         pairs = [self.ports.openings_at(spool[k]) for k in range(self.units)]
