@@ -1,26 +1,39 @@
 """orv-ocp against rockit and do-mpc on the very same force-tracking OCPs.
 
     pip install '.[bench]'
-    python benchmarks/peers.py [--quick] [--runs 3] --json OUT.json
+    python benchmarks/peers.py [--quick] [--runs 3] --json OUT.json [--scaling OUT.png]
 
-Every tool gets orv-ocp's own CasADi functions (the ODE and the Lagrange integrand), the same
-initial state, bounds, horizon, intervals, Radau collocation of the same degree, IPOPT with
-MUMPS and the same tolerances, and `expand`. The reference is a CasADi interpolant of time, so
-every tool sees the same F_ref(t). The rate regularisation is off (rate_weight = 0) so that the
-objective is one functional for all: each tool's optimal controls are replayed through
-orv-ocp's verification integrator (CVODES) with the Lagrange integrand as a quadrature, and
-that replayed objective is what is compared. Each tool's own objective is reported too
-(do-mpc sums its stage cost at interval starts, times the step, instead of integrating it).
-All three start from orv-ocp's feedforward guess (rockit: set_initial on the control grid;
-do-mpc: its opt_x_num at every collocation point); ``--constant-guess`` gives the peers the
-initial state held constant instead. The peers' build time includes computing that guess.
+The same problem for every tool, down to the NLP:
+- orv-ocp's own CasADi functions: the ODE and the Lagrange integrand; one reference function of
+  time (a linear interpolant whose knots include every collocation time, so all tools see the
+  same F_ref at the points where the integrand is evaluated);
+- the same initial state, horizon, N intervals, Radau collocation of the same degree, the same
+  Lagrange quadrature (h B_j L at the collocation points), the same rate term
+  rate_weight * sum_k |(u_k - u_{k-1}) / u_scale|^2 (u_{-1} = 0), the same variable scaling
+  (states / x_scale, controls / u_scale), the same state bounds at the grid *and* collocation
+  points, the same control bounds, the same initial guess at every grid and collocation
+  point (orv-ocp's feedforward, whose cost is counted in every tool's build time), IPOPT with
+  MUMPS and the same options, each tool's documented speed settings (``expand``).
+- rockit: ``DirectCollocation`` (Radau), state bounds on the control grid and the integrator
+  roots, ``detect_simple_bounds`` so they reach IPOPT as bounds, collocation equations scaled
+  as orv-ocp scales them (``set_der(..., scale=x_scale / h)``).
+- do-mpc: its orthogonal collocation (Radau, one finite element per interval), one
+  ``make_step`` over the whole horizon. do-mpc sums its stage cost at interval starts without
+  the step (sum_k L(x_k, u_k)); to pose the *same* problem the Lagrange term is integrated as
+  an extra state q (q' = L, collocated like every state, i.e. the same Radau quadrature) and
+  q(T) is the Mayer term; a clock state t (t' = 1) gives the integrand the reference at the
+  collocation times. do-mpc's default rate term weighs its scaled inputs, which is ours.
+
+``objective``: every tool's optimal controls replayed through orv-ocp's evaluator: CVODES with
+the Lagrange integrand as a quadrature (the verification replay), plus the rate term of the
+controls. ``own_objective``: the tool's own NLP objective at its solution.
 """
 
 from __future__ import annotations
 
 import argparse
-import copy
 import json
+import os
 import platform
 import statistics
 import sys
@@ -37,235 +50,311 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import orv_ocp  # noqa: E402
 from ocp_speed import scaled_problem  # noqa: E402
-from orv_ocp.solve import IPOPT_DEFAULTS, Solver  # noqa: E402
+from orv_ocp.feedforward import feedforward_guess  # noqa: E402
+from orv_ocp.solve import IPOPT_DEFAULTS, SUCCESS, Solver  # noqa: E402
 from orv_ocp.tasks import build_task  # noqa: E402
 
-IPOPT = {k: v for k, v in IPOPT_DEFAULTS.items() if k not in ("sb",)}
+IPOPT = {k: v for k, v in IPOPT_DEFAULTS.items() if k != "sb"}
+QUIET = {"print_level": 0, "sb": "yes"}
 
 
-def problems(quick: bool) -> dict:
-    out = {}
-    for name in ("orv_force_tracking", "mvs_force_tracking"):
-        raw = copy.deepcopy(orv_ocp.load(ROOT / "problems" / f"{name}.toml").raw)
-        raw["ocp"]["rate_weight"] = 0.0
-        out[name] = orv_ocp.from_dict(raw)
-    raw = scaled_problem("orv", 4, 100)
-    raw["ocp"]["rate_weight"] = 0.0
-    out["orv_4units"] = orv_ocp.from_dict(raw)
-    if quick:
-        out.pop("mvs_force_tracking")
+def problems(quick: bool = False) -> dict:
+    """The benchmark's problems: the shipped 2-unit ORV and MVS tracking tasks, a 4-unit ORV."""
+    out = {"orv_force_tracking": orv_ocp.load(ROOT / "problems" / "orv_force_tracking.toml"),
+           "orv_4units": orv_ocp.from_dict(scaled_problem("orv", 4, 100)),
+           "mvs_force_tracking": orv_ocp.load(ROOT / "problems" / "mvs_force_tracking.toml")}
     return out
 
 
-def reference_function(task) -> ca.Function:
-    tt = np.linspace(0.0, task.settings.horizon, 4001)
-    return ca.interpolant("ref", "linear", [tt], task.reference_at(tt))
+class Case:
+    """What every tool shares for one problem: the task, the reference as a CasADi function
+    of time, and the replay evaluator."""
+
+    def __init__(self, problem):
+        self.problem = problem
+        self.task = build_task(problem)
+        nlp = self.task.method().transcribe(self.task.ocp)
+        self.t_grid, self.t_colloc, self.h = nlp.t_grid, nlp.t_colloc, nlp.h
+        T = self.task.settings.horizon
+        knots = np.union1d(np.linspace(0.0, T, 20001), np.concatenate([self.t_grid, self.t_colloc.ravel()]))
+        self.ref = ca.interpolant("F_ref", "linear", [knots], self.task.reference_at(knots))
+
+    def guess(self):
+        """orv-ocp's feedforward guess (X (nx, N+1), U (nu, N), Xc (nx, N, d)), SI, and the
+        states as one linear interpolant of time through every grid and collocation point."""
+        nlp = self.task.method().transcribe(self.task.ocp)
+        X, U, Xc = feedforward_guess(self.task, nlp)
+        times = np.concatenate([self.t_grid, self.t_colloc.ravel()])
+        values = np.concatenate([X, Xc.reshape(X.shape[0], -1)], axis=1)
+        order = np.argsort(times, kind="stable")
+        times, values = times[order], values[:, order]
+        keep = np.concatenate([[True], np.diff(times) > 0])
+        Xf = ca.interpolant("x_guess", "linear", [times[keep]], values[:, keep].ravel(order="F"))
+        Uf = ca.interpolant("u_guess", "linear", [self.t_grid],
+                            np.hstack([U, U[:, -1:]]).ravel(order="F"))
+        return X, U, Xc, Xf, Uf
+
+    def rate_term(self, U: np.ndarray) -> float:
+        o = self.task.ocp
+        dU = np.diff(np.hstack([np.zeros((o.nu, 1)), U]), axis=1) / o.u_scale[:, None]
+        return float(o.rate_weight * np.sum(dU ** 2))
+
+    def replay_objective(self, U: np.ndarray) -> float:
+        """The objective of piecewise-constant controls U (nu, N): CVODES with the Lagrange
+        integrand as a quadrature, from the task's initial state, plus the rate term."""
+        o = self.task.ocp
+        z, u, t = ca.SX.sym("z", o.nx), ca.SX.sym("u", o.nu), ca.SX.sym("t")
+        S = ca.DM(o.x_scale)
+        dae = {"x": z, "u": u, "t": t, "ode": o.ode(S * z, u) / S, "quad": o.lagrange(S * z, u, self.ref(t))}
+        F = ca.integrator("J", "cvodes", dae, 0.0, list(self.t_grid),
+                          {"abstol": 1e-10, "reltol": 1e-9, "quad_err_con": True, "max_order": 2,
+                           "max_num_steps": 1000000})
+        out = F(x0=self.task.x0 / o.x_scale, u=np.hstack([U[:, :1], U]))
+        return float(np.array(out["qf"])[0, -1]) + self.rate_term(U)
 
 
-def replay_objective(task, U: np.ndarray) -> float:
-    """The Lagrange integral of the plant under piecewise-constant U (CVODES quadrature)."""
-    ocp = task.ocp
-    ref = reference_function(task)
-    z, u, t = ca.SX.sym("z", ocp.nx), ca.SX.sym("u", ocp.nu), ca.SX.sym("t")
-    S = ca.DM(ocp.x_scale)
-    grid = np.linspace(0.0, task.settings.horizon, U.shape[1] + 1)
-    dae = {"x": z, "u": u, "t": t, "ode": ocp.ode(S * z, u) / S, "quad": ocp.lagrange(S * z, u, ref(t))}
-    F = ca.integrator("J", "cvodes", dae, 0.0, list(grid),
-                      {"abstol": 1e-9, "reltol": 1e-8, "quad_err_con": True, "max_order": 2,
-                       "max_num_steps": 500000})
-    controls = np.hstack([U[:, :1], U])
-    out = F(x0=task.x0 / ocp.x_scale, u=controls)
-    return float(np.array(out["qf"])[0, -1])
-
-
-GUESS = {"use": True}
-
-
-def feedforward(task):
-    """orv-ocp's feedforward guess (X at the grid, U, X at the collocation points), SI, for the
-    peers that take an initial guess (the issue: "where the peer allows, initial guess")."""
-    if not GUESS["use"]:
-        return None
-    from orv_ocp.feedforward import feedforward_guess
-    nlp = task.method().transcribe(task.ocp)
-    return feedforward_guess(task, nlp)
-
-
-def run_orv_ocp(problem):
+def run_orv_ocp(case: Case) -> dict:
     start = time.perf_counter()
-    task = build_task(problem)
+    task = build_task(case.problem)
     solver = Solver(task)
     build = time.perf_counter() - start
     sol = solver.solve(verify=False)
     st = sol.stats
-    return {"success": st["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level"),
-            "status": st["return_status"], "own_objective": sol.objective,
-            "iterations": st["iterations"], "build_time_s": build + st["guess_time_s"],
-            "solve_time_s": st["time_s"], "U": sol.controls_grid, "task": task}
+    return {"success": st["return_status"] in SUCCESS, "status": st["return_status"],
+            "own_objective": sol.objective, "iterations": st["iterations"],
+            "build_time_s": build + st["guess_time_s"], "solve_time_s": st["time_s"],
+            "U": sol.controls_grid}
 
 
-def run_rockit(problem):
+def run_rockit(case: Case) -> dict:
     from rockit import DirectCollocation, Ocp
 
     start = time.perf_counter()
-    task = build_task(problem)
+    task = build_task(case.problem)
     o, s = task.ocp, task.settings
-    ref = reference_function(task)
+    xs, us = ca.DM(o.x_scale), ca.DM(o.u_scale)
     ocp = Ocp(t0=0, T=s.horizon)
-    x = ocp.state(o.nx)
-    u = ocp.control(o.nu)
-    ocp.set_der(x, o.ode(x, u))
-    ocp.add_objective(ocp.integral(o.lagrange(x, u, ref(ocp.t))))
+    x = ocp.state(o.nx, scale=xs)
+    u = ocp.control(o.nu, scale=us)
+    ocp.set_der(x, o.ode(x, u), scale=xs / float(case.h[0]))
+    ocp.add_objective(ocp.integral(o.lagrange(x, u, case.ref(ocp.t))))
+    if o.rate_weight:       # sum_k |u_k - u_{k-1}|^2 with u_{-1} = 0 (next(u) = u at k = N-1)
+        ocp.add_objective(o.rate_weight * ocp.sum(ca.sumsqr((ocp.next(u) - u) / us)))
+        ocp.add_objective(o.rate_weight * ca.sumsqr(ocp.at_t0(u) / us))
     ocp.subject_to(ocp.at_t0(x) == task.x0)
-    ocp.subject_to(o.x_lb <= (x <= o.x_ub))
+    ocp.subject_to(o.x_lb <= (x <= o.x_ub), grid="control")
+    ocp.subject_to(o.x_lb <= (x <= o.x_ub), grid="integrator_roots")
     ocp.subject_to(o.u_lb <= (u <= o.u_ub))
-    guess = feedforward(task)
-    if guess is None:
-        ocp.set_initial(x, task.x0)
-    else:
-        # as functions of time (rockit 0.6.7's numeric-matrix initial guesses fail on
-        # CasADi 3.8: an unimported kron, then a DM.value call)
-        X, U, _ = guess
-        grid = np.linspace(0.0, s.horizon, s.intervals + 1)
-        Xf = ca.interpolant("x_guess", "linear", [grid], X.ravel(order="F"))
-        Uf = ca.interpolant("u_guess", "linear", [grid], np.hstack([U, U[:, -1:]]).ravel(order="F"))
-        ocp.set_initial(x, Xf(ocp.t))
-        ocp.set_initial(u, Uf(ocp.t))
-    ocp.method(DirectCollocation(N=s.intervals, M=1, degree=s.degree, scheme="radau"))
-    ocp.solver("ipopt", {"expand": True, "print_time": False,
-                         "ipopt": {**IPOPT, "print_level": 0, "sb": "yes"}})
+    # the guess as functions of time: rockit evaluates them at the grid and at the roots
+    # (its numeric-matrix guesses fail on CasADi 3.8: an unimported kron, a DM.value call)
+    _, _, _, Xf, Uf = case.guess()
+    ocp.set_initial(x, Xf(ocp.t))
+    ocp.set_initial(u, Uf(ocp.t))
+    ocp.method(DirectCollocation(N=s.intervals, M=1, degree=s.degree, scheme=s.scheme))
+    ocp.solver("ipopt", {"expand": True, "detect_simple_bounds": True, "print_time": False,
+                         "ipopt": {**IPOPT, **QUIET}})
     build = time.perf_counter() - start
     start = time.perf_counter()
     try:
         sol = ocp.solve()
-        status, stats = "Solve_Succeeded", sol.stats
-    except Exception:            # rockit raises on a failed solve; take its last iterate
+    except Exception:            # rockit raises on a failed solve; its last iterate remains
         sol = ocp.non_converged_solution
-        stats = sol.stats
-        status = stats.get("return_status", "failed")
     solve = time.perf_counter() - start
-    _, us = sol.sample(u, grid="control")
-    U = np.atleast_2d(np.asarray(us, float))
-    U = U.reshape(-1, o.nu).T[:, : s.intervals] if U.ndim == 2 else U
-    return {"success": stats.get("success", False), "status": stats.get("return_status", status),
-            "own_objective": _value(sol, ocp.objective), "iterations": stats.get("iter_count"),
-            "build_time_s": build, "solve_time_s": solve, "U": U, "task": task}
+    stats = sol.stats
+    _, us_ = sol.sample(u, grid="control")
+    U = np.asarray(us_, float).reshape(-1, o.nu).T[:, : s.intervals]
+    return {"success": bool(stats.get("success")), "status": stats.get("return_status"),
+            "own_objective": float(sol.value(ocp.objective)), "iterations": stats.get("iter_count"),
+            "build_time_s": build, "solve_time_s": solve, "U": U}
 
 
-def _value(sol, expr) -> float:
-    try:
-        return float(sol.value(expr))
-    except Exception:
-        return float("nan")
-
-
-def run_do_mpc(problem):
+def run_do_mpc(case: Case) -> dict:
     import do_mpc
 
     start = time.perf_counter()
-    task = build_task(problem)
+    task = build_task(case.problem)
     o, s = task.ocp, task.settings
-    N, h = s.intervals, s.horizon / s.intervals
+    N = s.intervals
+    xs, us = o.x_scale, o.u_scale
+    # the model in orv-ocp's scaled variables (z = x / x_scale, v = u / u_scale), so that
+    # do-mpc's collocation residuals are scaled as orv-ocp's are
     model = do_mpc.model.Model("continuous")
-    x = model.set_variable("_x", "x", (o.nx, 1))
-    u = model.set_variable("_u", "u", (o.nu, 1))
-    r = model.set_variable("_tvp", "ref")
-    model.set_rhs("x", o.ode(x, u))
+    z = model.set_variable("_x", "z", (o.nx, 1))
+    q = model.set_variable("_x", "q")            # the Lagrange integral
+    clock = model.set_variable("_x", "t")
+    v = model.set_variable("_u", "v", (o.nu, 1))
+    x, u = z * ca.DM(xs), v * ca.DM(us)
+    model.set_rhs("z", o.ode(x, u) / ca.DM(xs))
+    model.set_rhs("q", o.lagrange(x, u, case.ref(clock)))
+    model.set_rhs("t", ca.DM(1.0))
     model.setup()
     mpc = do_mpc.controller.MPC(model)
     mpc.settings.n_horizon = N
-    mpc.settings.t_step = h
+    mpc.settings.t_step = float(case.h[0])
     mpc.settings.state_discretization = "collocation"
     mpc.settings.collocation_type = "radau"
     mpc.settings.collocation_deg = s.degree
     mpc.settings.collocation_ni = 1
     mpc.settings.store_full_solution = True
-    mpc.settings.nlpsol_opts = {"expand": True, "print_time": False,
-                                "ipopt": {**IPOPT, "print_level": 0, "sb": "yes"}}
-    mpc.set_objective(lterm=o.lagrange(x, u, r), mterm=ca.DM(0))
-    mpc.set_rterm(u=0.0)
-    mpc.bounds["lower", "_x", "x"] = o.x_lb
-    mpc.bounds["upper", "_x", "x"] = o.x_ub
-    mpc.bounds["lower", "_u", "u"] = o.u_lb
-    mpc.bounds["upper", "_u", "u"] = o.u_ub
-    template = mpc.get_tvp_template()
-    times = h * np.arange(N + 1)
-    values = task.reference_at(times)
-
-    def tvp(t_now):
-        for k in range(N + 1):
-            template["_tvp", k, "ref"] = values[k]
-        return template
-
-    mpc.set_tvp_fun(tvp)
+    mpc.settings.nlpsol_opts = {"expand": True, "print_time": False, "ipopt": {**IPOPT, **QUIET}}
+    mpc.set_objective(lterm=ca.DM(0), mterm=q)
+    mpc.set_rterm(v=np.full(o.nu, o.rate_weight))
+    mpc.bounds["lower", "_x", "z"] = o.x_lb / xs
+    mpc.bounds["upper", "_x", "z"] = o.x_ub / xs
+    mpc.bounds["lower", "_u", "v"] = o.u_lb / us
+    mpc.bounds["upper", "_u", "v"] = o.u_ub / us
     mpc.setup()
-    mpc.x0 = task.x0
+    x0 = np.concatenate([task.x0 / xs, [0.0, 0.0]])
+    mpc.x0 = x0
     mpc.set_initial_guess()
-    guess = feedforward(task)
-    if guess is not None:
-        X, U, Xc = guess
-        for k in range(N):
-            mpc.opt_x_num["_u", k, 0] = U[:, k]
-            mpc.opt_x_num["_x", k, 0, 0] = X[:, k]
-            for j in range(s.degree):
-                mpc.opt_x_num["_x", k, 0, j + 1] = Xc[:, k, j]
-        mpc.opt_x_num["_x", N, 0, 0] = X[:, N]
+    X, U, Xc, _, _ = case.guess()
+    # do-mpc's layout: ["_x", k, 0, -1] is the grid state x_k, ["_x", k + 1, 0, j] the
+    # collocation points of interval k
+    for k in range(N + 1):
+        mpc.opt_x_num["_x", k, 0, -1] = np.concatenate([X[:, k] / xs, [0.0, case.t_grid[k]]])
+    for k in range(N):
+        mpc.opt_x_num["_u", k, 0] = U[:, k] / us
+        for j in range(s.degree):
+            mpc.opt_x_num["_x", k + 1, 0, j] = np.concatenate([Xc[:, k, j] / xs, [0.0, case.t_colloc[k, j]]])
+    # do-mpc bounds the states of intervals 1..N-1 only; bound the last interval's too
+    lb, ub = np.concatenate([o.x_lb / xs, [-np.inf] * 2]), np.concatenate([o.x_ub / xs, [np.inf] * 2])
+    for j in range(s.degree + 1):
+        mpc.lb_opt_x["_x", N, 0, j] = lb
+        mpc.ub_opt_x["_x", N, 0, j] = ub
     build = time.perf_counter() - start
     start = time.perf_counter()
-    mpc.make_step(task.x0)
+    mpc.make_step(x0)
     solve = time.perf_counter() - start
     stats = mpc.solver_stats
-    U = np.hstack([np.array(mpc.opt_x_num["_u", k, 0]).reshape(o.nu, 1) for k in range(N)])
-    # do-mpc's own objective: its stage costs lterm(x_k, u_k, r_k) at the interval starts
-    X = np.hstack([np.array(mpc.opt_x_num["_x", k, 0, -1]).reshape(o.nx, 1) for k in range(N)])
-    own = float(sum(float(o.lagrange(X[:, k], U[:, k], values[k])) for k in range(N)))
+    U = np.hstack([np.array(mpc.opt_x_num["_u", k, 0]).reshape(o.nu, 1) for k in range(N)]) * us[:, None]
+    qT = float(np.array(mpc.opt_x_num["_x", N, 0, -1]).ravel()[o.nx])
     return {"success": bool(stats.get("success")), "status": stats.get("return_status"),
-            "own_objective": own, "iterations": stats.get("iter_count"), "build_time_s": build,
-            "solve_time_s": solve, "U": U, "task": task}
+            "own_objective": qT + case.rate_term(U), "iterations": stats.get("iter_count"),
+            "build_time_s": build, "solve_time_s": solve, "U": U}
 
 
 TOOLS = {"orv_ocp": (run_orv_ocp, "orv-ocp"), "rockit": (run_rockit, "rockit-meco"),
          "do-mpc": (run_do_mpc, "do-mpc")}
 
 
+def measure(tool: str, case: Case, runs: int) -> dict:
+    """Median times over ``runs`` runs of one tool on one case; the last run's controls are
+    replayed for the objective. A tool that raises is a failed row, not a crash."""
+    fn, dist = TOOLS[tool]
+    samples = []
+    for _ in range(runs):
+        try:
+            samples.append(fn(case))
+        except Exception as exc:
+            samples.append({"success": False, "status": f"error: {str(exc).splitlines()[0][:200]}",
+                            "own_objective": float("nan"), "iterations": None,
+                            "build_time_s": float("nan"), "solve_time_s": float("nan"), "U": None})
+            break
+    last = samples[-1]
+    b = statistics.median(x["build_time_s"] for x in samples)
+    sv = statistics.median(x["solve_time_s"] for x in samples)
+    return {"tool": tool, "version": version(dist), "problem": case.problem.name,
+            "success": bool(last["success"]), "status": last["status"],
+            "objective": case.replay_objective(last["U"]) if last["U"] is not None else float("nan"),
+            "own_objective": last["own_objective"], "iterations": last["iterations"],
+            "build_time_s": b, "solve_time_s": sv, "total_time_s": b + sv, "runs": len(samples)}
+
+
+def compare_rows(rows: list[dict]) -> dict:
+    """Per problem: each peer's objective relative to orv-ocp's, and orv-ocp's speed-up
+    against the faster peer (total time)."""
+    out = {}
+    for name in dict.fromkeys(r["problem"] for r in rows):
+        mine = next(r for r in rows if r["problem"] == name and r["tool"] == "orv_ocp")
+        peers = [r for r in rows if r["problem"] == name and r["tool"] != "orv_ocp"]
+        fastest = min((r for r in peers if r["success"]), key=lambda r: r["total_time_s"], default=None)
+        out[name] = {
+            "relative_objective": {r["tool"]: (r["objective"] - mine["objective"]) / abs(mine["objective"])
+                                   for r in peers},
+            "faster_peer": fastest["tool"] if fastest else None,
+            "speedup_vs_faster_peer": fastest["total_time_s"] / mine["total_time_s"] if fastest else None,
+        }
+    return out
+
+
+def scaling(quick: bool) -> list[dict]:
+    """Total time against N (2-unit ORV) and against n (N = 100), every tool, one run each."""
+    Ns = (50, 200) if quick else (50, 100, 200, 400, 800)
+    ns = (1, 4) if quick else (1, 2, 4, 8)
+    cases = [("N", N, orv_ocp.from_dict(scaled_problem("orv", 2, N))) for N in Ns]
+    cases += [("n", n, orv_ocp.from_dict(scaled_problem("orv", n, 100))) for n in ns]
+    rows = []
+    for axis, value, problem in cases:
+        case = Case(problem)
+        for tool in TOOLS:
+            row = {"axis": axis, "value": value, **measure(tool, case, 1)}
+            rows.append(row)
+            print(f"scaling {axis}={value:<4}{tool:<9}{str(row['status'])[:24]:<26}it "
+                  f"{str(row['iterations']):>4}  J {row['objective']:.6g}  total {row['total_time_s']:7.2f} s",
+                  flush=True)
+    return rows
+
+
+def plot_scaling(rows: list[dict], path: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, axis, label in ((axes[0], "N", "intervals N (2-unit ORV)"), (axes[1], "n", "units n (N = 100)")):
+        for tool in TOOLS:
+            pts = [(r["value"], r["total_time_s"], r["success"]) for r in rows
+                   if r["axis"] == axis and r["tool"] == tool]
+            if not pts:
+                continue
+            v, t, ok = zip(*pts)
+            line, = ax.plot(v, t, "o-", label=tool)
+            bad = [(a, b) for a, b, c in pts if not c]
+            if bad:
+                ax.plot(*zip(*bad), "x", color=line.get_color(), markersize=10)
+        ax.set_xscale("log", base=2)
+        ax.set_yscale("log")
+        ax.set_xlabel(label)
+        ax.set_ylabel("build + solve time [s]")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(title="x: not converged")
+    fig.suptitle(f"Force tracking, Radau d = 3, IPOPT/MUMPS ({time.strftime('%Y-%m-%d')}, "
+                 f"{os.cpu_count()} cores)")
+    fig.tight_layout()
+    tmp = Path(path).with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, path)
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--quick", action="store_true", help="two problems, one run each")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="one run each, a small scaling sweep")
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--json", required=True)
-    parser.add_argument("--constant-guess", action="store_true",
-                        help="give the peers the constant initial state instead of orv-ocp's feedforward")
+    parser.add_argument("--scaling", metavar="PNG", help="also run the scaling sweep and plot it here")
     args = parser.parse_args()
     runs = 1 if args.quick else args.runs
-    GUESS["use"] = not args.constant_guess
     results = []
-    for pname, problem in problems(args.quick).items():
-        for tool, (fn, dist) in TOOLS.items():
-            samples = []
-            for _ in range(runs):
-                try:
-                    samples.append(fn(problem))
-                except Exception as exc:        # a tool that cannot run is a row, not a crash
-                    samples.append({"success": False, "status": f"error: {str(exc).splitlines()[0][:200]}",
-                                    "own_objective": float("nan"), "iterations": None,
-                                    "build_time_s": float("nan"), "solve_time_s": float("nan"), "U": None})
-                    break
-            last = samples[-1]
-            objective = replay_objective(last["task"], last["U"]) if last.get("U") is not None else float("nan")
-            b = statistics.median(s["build_time_s"] for s in samples)
-            sv = statistics.median(s["solve_time_s"] for s in samples)
-            row = {"tool": tool, "version": version(dist), "problem": pname,
-                   "success": bool(last["success"]), "status": last["status"],
-                   "objective": objective, "own_objective": last["own_objective"],
-                   "iterations": last["iterations"], "build_time_s": b, "solve_time_s": sv,
-                   "total_time_s": b + sv, "runs": len(samples)}
+    for name, problem in problems(args.quick).items():
+        case = Case(problem)
+        for tool in TOOLS:
+            row = measure(tool, case, runs)
             results.append(row)
-            print(f"{pname:<20}{tool:<9}{str(row['status'])[:26]:<28}it {str(row['iterations']):>4}  "
-                  f"J {objective:.6g}  build {b:6.2f}  solve {sv:6.2f}  total {b + sv:6.2f} s", flush=True)
-    Path(args.json).write_text(json.dumps({
-        "machine": {"python": platform.python_version(), "platform": platform.platform(),
-                    "cpus": __import__("os").cpu_count(), "casadi": ca.__version__},
-        "date": time.strftime("%Y-%m-%d"), "results": results}, indent=1))
+            print(f"{name:<20}{tool:<9}{str(row['status'])[:26]:<28}it {str(row['iterations']):>4}  "
+                  f"J {row['objective']:.8g}  build {row['build_time_s']:6.2f}  solve "
+                  f"{row['solve_time_s']:6.2f}  total {row['total_time_s']:6.2f} s", flush=True)
+    summary = compare_rows(results)
+    for name, c in summary.items():
+        print(name, json.dumps(c))
+    out = {"machine": {"python": platform.python_version(), "platform": platform.platform(),
+                       "cpus": os.cpu_count(), "casadi": ca.__version__},
+           "date": time.strftime("%Y-%m-%d"), "results": results, "summary": summary}
+    if args.scaling:
+        out["scaling"] = scaling(args.quick)
+        plot_scaling(out["scaling"], args.scaling)
+    tmp = Path(args.json).with_suffix(".tmp")
+    tmp.write_text(json.dumps(out, indent=1))
+    os.replace(tmp, args.json)
 
 
 if __name__ == "__main__":

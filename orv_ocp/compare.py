@@ -155,12 +155,12 @@ def compare(problem: Problem, *, semu: bool = False, options: dict | None = None
     attempts = {}
     if orv.stats["return_status"] in SUCCESS:
         attempts["orv"] = mvs_solver.solve(guess=orv_to_mvs_guess(orv, mvs_solver))
-    if not attempts or attempts["orv"].stats["return_status"] not in SUCCESS:
+    if not attempts or not attempts["orv"].success:
         attempts["feedforward"] = mvs_solver.solve()
-    # the lowest objective IPOPT converged to (its verification is reported, not ranked: a
-    # verified but worse local optimum would misstate what the MVS can do)
+    # converged and verified first (an unverified optimum exploits the grid, not the plant),
+    # then the lowest objective
     ranked = sorted(attempts.items(), key=lambda kv: (kv[1].stats["return_status"] not in SUCCESS,
-                                                      kv[1].objective))
+                                                      not kv[1].success, kv[1].objective))
     seeds["mvs"], solutions["mvs"] = ranked[0]
     attempts_json = {k: {"status": v.status, "objective": v.objective,
                          "supply_energy": v.energy["supply"]} for k, v in attempts.items()}

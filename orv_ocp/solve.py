@@ -117,7 +117,9 @@ class Solver:
     def _solver(self, warm: bool) -> ca.Function:
         if warm not in self._solvers:
             ipopt = {**self.options, **(WARM_OPTIONS if warm else {})}
-            opts = {"expand": True, "print_time": False, "ipopt": ipopt, "error_on_fail": False}
+            # exact derivatives from one interval's (SX), mapped: no expansion of the NLP
+            opts = {"print_time": False, "ipopt": ipopt, "error_on_fail": False,
+                    **self.nlp.derivatives().options()}
             try:
                 self._solvers[warm] = ca.nlpsol("orv_ocp", "ipopt", self.nlp.nlp, opts)
             except RuntimeError as exc:

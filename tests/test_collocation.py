@@ -76,3 +76,35 @@ def test_pack_and_unpack_are_inverse():
     rng = np.random.default_rng(0)
     w = rng.normal(size=nlp.layout.size)
     assert np.allclose(nlp.pack(*[a for a in (lambda X, U, Xc: (X, U, Xc))(*nlp.unpack(w))]), w)
+
+
+@pytest.mark.parametrize("scheme", ["radau", "legendre"])
+def test_structured_derivatives_equal_ad_of_the_whole_nlp(scheme):
+    # two states, two controls, a rate term, a path and a terminal constraint: every kind
+    # of piece and every overlap (shared grid states, previous controls, parameter u_prev)
+    xs, us = ca.SX.sym("x", 2), ca.SX.sym("u", 2)
+    ocp = OptimalControlProblem(
+        ode=ca.Function("f", [xs, us], [ca.vertcat(xs[1] * us[0], -ca.sin(xs[0]) + us[1] ** 2)]),
+        lagrange=ca.Function("L", [xs, us, r], [(xs[0] * xs[1] - r) ** 2 + us[0] * us[1]]),
+        horizon=T, x_scale=np.array([2.0, 0.5]), u_scale=np.array([3.0, 1.0]),
+        x_lb=-10 * np.ones(2), x_ub=10 * np.ones(2), u_lb=-np.ones(2), u_ub=np.ones(2),
+        rate_weight=0.3,
+        path=ca.Function("h", [xs, us, r], [ca.vertcat(xs[0] ** 2 * us[1] - r, ca.exp(xs[1]))]),
+        path_lb=-np.ones(2), path_ub=np.ones(2),
+        terminal=ca.Function("e", [xs], [ca.vertcat(xs[0] * xs[1], xs[1] ** 3)]),
+        terminal_lb=np.zeros(2), terminal_ub=np.zeros(2))
+    nlp = DirectCollocation(intervals=5, degree=3, scheme=scheme).transcribe(ocp)
+    D = nlp.derivatives()
+    w, p, f, g = (nlp.nlp[k] for k in ("x", "p", "f", "g"))
+    lam_f, lam_g = ca.MX.sym("lf"), ca.MX.sym("lg", g.numel())
+    reference = ca.Function("ref", [w, p, lam_f, lam_g], [
+        ca.gradient(f, w), ca.jacobian(g, w),
+        ca.triu(ca.hessian(lam_f * f + ca.dot(lam_g, g), w)[0])])
+    rng = np.random.default_rng(1)
+    args = (rng.standard_normal(w.numel()), rng.standard_normal(p.numel()), 0.7,
+            rng.standard_normal(g.numel()))
+    grad, jac, hess = (ca.DM(v) for v in reference(*args))
+    assert np.allclose(np.array(D.grad_f(*args[:2])[1]), np.array(grad), rtol=1e-12, atol=1e-12)
+    assert np.allclose(np.array(D.jac_g(*args[:2])[1]), np.array(jac), rtol=1e-12, atol=1e-12)
+    assert np.allclose(np.array(D.hess_lag(*args)), np.array(hess), rtol=1e-12, atol=1e-12)
+    assert D.hess_lag.sparsity_out(0).is_triu()

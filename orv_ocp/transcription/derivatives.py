@@ -1,0 +1,126 @@
+"""Exact NLP derivatives assembled from one interval's derivatives.
+
+The collocation NLP is a sum of identical interval pieces, so its objective gradient, its
+constraint Jacobian and its Lagrangian Hessian are sums of one small interval gradient,
+Jacobian and Hessian, scattered into place. Differentiating the interval once (SX, a few
+hundred operations) and mapping the result over the grid is exact and much cheaper to build
+than differentiating the expanded NLP as a whole (about a second at N = 100, growing with N
+and n); evaluating it costs about the same. The scatter is one constant sparse matrix times
+the stacked local nonzeros, so overlapping contributions (a grid state shared by two
+intervals, a control that is also the next interval's previous control) add up.
+
+The functions have the signatures CasADi's NLP solvers take as their ``grad_f``, ``jac_g``
+and ``hess_lag`` options: (x, p) -> (f, grad f), (x, p) -> (g, jac g) and
+(x, p, lam_f, lam_g) -> upper triangle of lam_f hess f + sum_i lam_g,i hess g_i.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+
+@dataclass
+class Piece:
+    """A term of the NLP repeated ``copies`` times: the objective gets ``f`` (scalar SX) of
+    every copy, g gets ``g`` (SX column) of copy k at rows ``g_rows[:, k]``.
+
+    ``v``: the local variables (SX symbols, vertcat); ``v_index`` (nv, copies): where they
+    sit in [w; p] (indices >= len(w) are parameters, not differentiated). ``params``: further
+    SX inputs, fed by ``args`` (MX, one column per copy)."""
+
+    v: ca.SX
+    v_index: np.ndarray
+    params: list
+    args: list
+    f: ca.SX | None = None
+    g: ca.SX | None = None
+    g_rows: np.ndarray | None = None
+
+
+class _Triplets:
+    """Entries (row, col) of a sparse matrix, each the value of one MX source nonzero."""
+
+    def __init__(self, shape):
+        self.shape, self.rows, self.cols, self.values = shape, [], [], []
+
+    def add(self, rows, cols, values: ca.MX):
+        self.rows.append(np.asarray(rows, int).ravel())
+        self.cols.append(np.asarray(cols, int).ravel())
+        self.values.append(values)
+
+    def matrix(self) -> ca.MX:
+        rows = np.concatenate(self.rows) if self.rows else np.zeros(0, int)
+        cols = np.concatenate(self.cols) if self.cols else np.zeros(0, int)
+        sp, where = ca.Sparsity.triplet(*self.shape, rows.tolist(), cols.tolist(), True)
+        if not len(rows):
+            return ca.MX(sp)
+        n = len(rows)
+        add = ca.DM(ca.Sparsity.triplet(sp.nnz(), n, list(where), list(range(n))), 1.0)
+        return ca.MX(sp, ca.mtimes(add, ca.vertcat(*self.values)))
+
+
+def _nonzeros(M: ca.SX) -> ca.SX:
+    return ca.vertcat(*M.nonzeros()) if M.nnz() else ca.SX(0, 1)
+
+
+class StructuredDerivatives:
+    """``grad_f``, ``jac_g``, ``hess_lag`` of the NLP {x: w, p, f, g} made of ``pieces``,
+    plus ``linear_jac``: the constant Jacobian of g's remaining (linear) rows."""
+
+    def __init__(self, w: ca.MX, p: ca.MX, f: ca.MX, g: ca.MX, pieces: list[Piece],
+                 linear_jac: ca.DM | None = None):
+        nw, ng = w.numel(), g.numel()
+        wp = ca.vertcat(w, p)
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
+        grad, jac, hess = _Triplets((nw, 1)), _Triplets((ng, nw)), _Triplets((nw, nw))
+        for piece in pieces:
+            nv, copies = piece.v_index.shape
+            vi = piece.v_index
+            V = ca.reshape(wp[vi.ravel(order="F").tolist()], nv, copies)
+            sigma = ca.SX.sym("sigma")
+            f_loc = piece.f if piece.f is not None else ca.SX(0)
+            g_loc = piece.g if piece.g is not None else ca.SX(0, 1)
+            lam = ca.SX.sym("lam", g_loc.numel())
+            G = ca.jacobian(f_loc, piece.v)
+            J = ca.jacobian(g_loc, piece.v)
+            H = ca.hessian(sigma * f_loc + ca.dot(lam, g_loc), piece.v)[0]
+            first = ca.Function("interval_jacobian", [piece.v, *piece.params],
+                                [_nonzeros(G), _nonzeros(J)])
+            second = ca.Function("interval_hessian", [piece.v, *piece.params, sigma, lam],
+                                 [_nonzeros(H)])
+            rows = piece.g_rows if piece.g_rows is not None else np.zeros((0, copies), int)
+            weights = ca.reshape(lam_g[rows.ravel(order="F").tolist()], rows.shape[0], copies)
+            Gnz, Jnz = first.map(copies, "serial")(V, *piece.args)
+            Hnz = second.map(copies, "serial")(V, *piece.args, ca.repmat(lam_f, 1, copies), weights)
+
+            def entries(M, values):
+                """Global (row-in-local, col) per copy and which source nonzeros they are."""
+                r, c = (np.asarray(a, int) for a in M.sparsity().get_triplet())
+                src = np.arange(len(r) * copies).reshape(copies, len(r)).T   # (nnz, copies)
+                return r, vi[c, :], src, ca.vec(values)
+
+            _, gc, src, val = entries(G, Gnz)
+            keep = gc < nw
+            grad.add(gc[keep], np.zeros(keep.sum()), val[src[keep].tolist()])
+            r, jc, src, val = entries(J, Jnz)
+            keep = jc < nw
+            jac.add(rows[r, :][keep], jc[keep], val[src[keep].tolist()])
+            r, hc, src, val = entries(H, Hnz)
+            hr = vi[r, :]
+            keep = (hr < nw) & (hc < nw) & (hr <= hc)
+            hess.add(hr[keep], hc[keep], val[src[keep].tolist()])
+        if linear_jac is not None and linear_jac.nnz():
+            r, c = linear_jac.sparsity().get_triplet()
+            jac.add(r, c, ca.MX(ca.DM(linear_jac.nonzeros())))
+        self.grad_f = ca.Function("grad_f", [w, p], [f, ca.densify(grad.matrix())],
+                                  ["x", "p"], ["f", "grad_f_x"])
+        self.jac_g = ca.Function("jac_g", [w, p], [g, jac.matrix()], ["x", "p"], ["g", "jac_g_x"])
+        self.hess_lag = ca.Function("hess_lag", [w, p, lam_f, lam_g], [hess.matrix()],
+                                    ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+
+    def options(self) -> dict:
+        """The NLP solver options that plug these in."""
+        return {"grad_f": self.grad_f, "jac_g": self.jac_g, "hess_lag": self.hess_lag}
