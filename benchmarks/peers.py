@@ -48,11 +48,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-import orv_ocp  # noqa: E402
-from ocp_speed import scaled_problem  # noqa: E402
-from orv_ocp.feedforward import feedforward_guess  # noqa: E402
-from orv_ocp.solve import IPOPT_DEFAULTS, SUCCESS, Solver  # noqa: E402
-from orv_ocp.tasks import build_task  # noqa: E402
+from ocp_speed import scaled_problem
+
+import orv_ocp
+from orv_ocp.feedforward import feedforward_guess
+from orv_ocp.solve import IPOPT_DEFAULTS, SUCCESS, Solver
+from orv_ocp.tasks import build_task
 
 IPOPT = {k: v for k, v in IPOPT_DEFAULTS.items() if k != "sb"}
 QUIET = {"print_level": 0, "sb": "yes"}
@@ -290,7 +291,7 @@ def scaling(quick: bool) -> list[dict]:
             row = {"axis": axis, "value": value, **measure(tool, case, 1)}
             rows.append(row)
             print(f"scaling {axis}={value:<4}{tool:<9}{str(row['status'])[:24]:<26}it "
-                  f"{str(row['iterations']):>4}  J {row['objective']:.6g}  total {row['total_time_s']:7.2f} s",
+                  f"{row['iterations']!s:>4}  J {row['objective']:.6g}  total {row['total_time_s']:7.2f} s",
                   flush=True)
     return rows
 
@@ -340,7 +341,7 @@ def main() -> None:
         for tool in TOOLS:
             row = measure(tool, case, runs)
             results.append(row)
-            print(f"{name:<20}{tool:<9}{str(row['status'])[:26]:<28}it {str(row['iterations']):>4}  "
+            print(f"{name:<20}{tool:<9}{str(row['status'])[:26]:<28}it {row['iterations']!s:>4}  "
                   f"J {row['objective']:.8g}  build {row['build_time_s']:6.2f}  solve "
                   f"{row['solve_time_s']:6.2f}  total {row['total_time_s']:6.2f} s", flush=True)
     summary = compare_rows(results)

@@ -62,6 +62,16 @@ class _Triplets:
         return ca.MX(sp, ca.mtimes(add, ca.vertcat(*self.values)))
 
 
+def _entries(M: ca.SX, values: ca.MX, v_index: np.ndarray):
+    """For the local matrix M mapped over the copies (its nonzeros in the columns of
+    ``values``): local rows (nnz,), global columns (nnz, copies), and where each entry sits
+    in vec(values) (nnz, copies)."""
+    r, c = (np.asarray(a, int) for a in M.sparsity().get_triplet())
+    copies = v_index.shape[1]
+    src = np.arange(len(r) * copies).reshape(copies, len(r)).T
+    return r, v_index[c, :], src, ca.vec(values)
+
+
 def _nonzeros(M: ca.SX) -> ca.SX:
     return ca.vertcat(*M.nonzeros()) if M.nnz() else ca.SX(0, 1)
 
@@ -95,20 +105,13 @@ class StructuredDerivatives:
             weights = ca.reshape(lam_g[rows.ravel(order="F").tolist()], rows.shape[0], copies)
             Gnz, Jnz = first.map(copies, "serial")(V, *piece.args)
             Hnz = second.map(copies, "serial")(V, *piece.args, ca.repmat(lam_f, 1, copies), weights)
-
-            def entries(M, values):
-                """Global (row-in-local, col) per copy and which source nonzeros they are."""
-                r, c = (np.asarray(a, int) for a in M.sparsity().get_triplet())
-                src = np.arange(len(r) * copies).reshape(copies, len(r)).T   # (nnz, copies)
-                return r, vi[c, :], src, ca.vec(values)
-
-            _, gc, src, val = entries(G, Gnz)
+            _, gc, src, val = _entries(G, Gnz, vi)
             keep = gc < nw
             grad.add(gc[keep], np.zeros(keep.sum()), val[src[keep].tolist()])
-            r, jc, src, val = entries(J, Jnz)
+            r, jc, src, val = _entries(J, Jnz, vi)
             keep = jc < nw
             jac.add(rows[r, :][keep], jc[keep], val[src[keep].tolist()])
-            r, hc, src, val = entries(H, Hnz)
+            r, hc, src, val = _entries(H, Hnz, vi)
             hr = vi[r, :]
             keep = (hr < nw) & (hc < nw) & (hr <= hc)
             hess.add(hr[keep], hc[keep], val[src[keep].tolist()])
