@@ -55,7 +55,9 @@ from orv_ocp.feedforward import feedforward_guess
 from orv_ocp.solve import IPOPT_DEFAULTS, SUCCESS, Solver
 from orv_ocp.tasks import build_task
 
-IPOPT = {k: v for k, v in IPOPT_DEFAULTS.items() if k != "sb"}
+# orv-ocp's IPOPT options for every tool, with a wall-time cap so that one slow peer
+# solve cannot stall the sweep (a capped solve is a failed row)
+IPOPT = {**{k: v for k, v in IPOPT_DEFAULTS.items() if k != "sb"}, "max_wall_time": 300.0}
 QUIET = {"print_level": 0, "sb": "yes"}
 
 
@@ -94,6 +96,23 @@ class Case:
         Uf = ca.interpolant("u_guess", "linear", [self.t_grid],
                             np.hstack([U, U[:, -1:]]).ravel(order="F"))
         return X, U, Xc, Xf, Uf
+
+    def quadrature_guess(self, X, U, Xc):
+        """The Lagrange integral along a guess, solved from the collocation equations of
+        q' = L (the values an extra quadrature state takes there): (Q (N+1), Qc (N, d))."""
+        o, s = self.task.ocp, self.task.settings
+        tau = ca.collocation_points(s.degree, s.scheme)
+        C = np.array(ca.collocation_coeff(tau)[0])
+        M = C[1:, :].T
+        N = len(self.h)
+        Q, Qc = np.zeros(N + 1), np.zeros((N, s.degree))
+        x, u, t = ca.SX.sym("x", o.nx), ca.SX.sym("u", o.nu), ca.SX.sym("t")
+        L = ca.Function("L", [x, u, t], [o.lagrange(x, u, self.ref(t))])
+        for k in range(N):
+            Lk = np.array([float(L(Xc[:, k, j], U[:, k], self.t_colloc[k, j])) for j in range(s.degree)])
+            Qc[k] = np.linalg.solve(M, self.h[k] * Lk - C[0, :] * Q[k])
+            Q[k + 1] = Qc[k, -1]
+        return Q, Qc
 
     def rate_term(self, U: np.ndarray) -> float:
         o = self.task.ocp
@@ -209,14 +228,15 @@ def run_do_mpc(case: Case) -> dict:
     mpc.x0 = x0
     mpc.set_initial_guess()
     X, U, Xc, _, _ = case.guess()
+    Q, Qc = case.quadrature_guess(X, U, Xc)
     # do-mpc's layout: ["_x", k, 0, -1] is the grid state x_k, ["_x", k + 1, 0, j] the
     # collocation points of interval k
     for k in range(N + 1):
-        mpc.opt_x_num["_x", k, 0, -1] = np.concatenate([X[:, k] / xs, [0.0, case.t_grid[k]]])
+        mpc.opt_x_num["_x", k, 0, -1] = np.concatenate([X[:, k] / xs, [Q[k], case.t_grid[k]]])
     for k in range(N):
         mpc.opt_x_num["_u", k, 0] = U[:, k] / us
         for j in range(s.degree):
-            mpc.opt_x_num["_x", k + 1, 0, j] = np.concatenate([Xc[:, k, j] / xs, [0.0, case.t_colloc[k, j]]])
+            mpc.opt_x_num["_x", k + 1, 0, j] = np.concatenate([Xc[:, k, j] / xs, [Qc[k, j], case.t_colloc[k, j]]])
     # do-mpc bounds the states of intervals 1..N-1 only; bound the last interval's too
     lb, ub = np.concatenate([o.x_lb / xs, [-np.inf] * 2]), np.concatenate([o.x_ub / xs, [np.inf] * 2])
     for j in range(s.degree + 1):
@@ -350,12 +370,17 @@ def main() -> None:
     out = {"machine": {"python": platform.python_version(), "platform": platform.platform(),
                        "cpus": os.cpu_count(), "casadi": ca.__version__},
            "date": time.strftime("%Y-%m-%d"), "results": results, "summary": summary}
+    _write(out, args.json)
     if args.scaling:
         out["scaling"] = scaling(args.quick)
+        _write(out, args.json)
         plot_scaling(out["scaling"], args.scaling)
-    tmp = Path(args.json).with_suffix(".tmp")
+
+
+def _write(out: dict, path: str) -> None:
+    tmp = Path(path).with_suffix(".tmp")
     tmp.write_text(json.dumps(out, indent=1))
-    os.replace(tmp, args.json)
+    os.replace(tmp, path)
 
 
 if __name__ == "__main__":

@@ -4,7 +4,8 @@ Continuous states, piecewise-constant controls, N intervals on a uniform or give
 with ``degree`` collocation points of Gauss-Radau IIA (default; order 2d-1 at the grid points,
 stiffly accurate, so stiff pressure transients are damped, not rung) or Gauss-Legendre
 (order 2d). One SX function per interval, mapped over the grid: the NLP graph stays small,
-and ``expand`` turns it into SX for the solver. Variables and constraints are scaled.
+and its derivatives are the interval's, mapped (:meth:`CollocationNLP.derivatives`).
+Variables and constraints are scaled.
 
 The decision vector is ordered interval by interval, ``[X_0, U_0, Xc_0, X_1, U_1, Xc_1, ...,
 X_N]``, and the constraints likewise, so the KKT matrix is banded.
@@ -90,7 +91,7 @@ class Layout:
 class CollocationNLP:
     """The NLP of one OCP under one collocation scheme.
 
-    ``nlp``: {'x', 'p', 'f', 'g'} (MX; pass ``expand`` to the solver). Bounds ``lbw``, ``ubw``,
+    ``nlp``: {'x', 'p', 'f', 'g'} (MX); its exact derivatives: :meth:`derivatives`. Bounds ``lbw``, ``ubw``,
     ``lbg``, ``ubg``. Parameters p = [x0 / x_scale, u_prev / u_scale, r at every collocation
     point, r at every grid point after 0]: build them with :meth:`parameters`.
     """
