@@ -321,7 +321,7 @@ def plot_scaling(rows: list[dict], path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     for ax, axis, label in ((axes[0], "N", "intervals N (2-unit ORV)"), (axes[1], "n", "units n (N = 100)")):
         for tool in TOOLS:
             pts = [(r["value"], r["total_time_s"], r["success"]) for r in rows
@@ -329,16 +329,19 @@ def plot_scaling(rows: list[dict], path: str) -> None:
             if not pts:
                 continue
             v, t, ok = zip(*pts)
-            line, = ax.plot(v, t, "o-", label=tool)
+            line, = ax.plot(v, t, "o-", label=f"{tool} build + solve")
+            solve = [r["solve_time_s"] for r in rows if r["axis"] == axis and r["tool"] == tool]
+            ax.plot(v, solve, "s--", color=line.get_color(), alpha=0.6, markersize=4,
+                    label=f"{tool} solve")
             bad = [(a, b) for a, b, c in pts if not c]
             if bad:
                 ax.plot(*zip(*bad), "x", color=line.get_color(), markersize=10)
         ax.set_xscale("log", base=2)
         ax.set_yscale("log")
         ax.set_xlabel(label)
-        ax.set_ylabel("build + solve time [s]")
+        ax.set_ylabel("time [s]")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].legend(title="x: not converged")
+    axes[0].legend(title="x: not converged", fontsize=8)
     fig.suptitle(f"Force tracking, Radau d = 3, IPOPT/MUMPS ({time.strftime('%Y-%m-%d')}, "
                  f"{os.cpu_count()} cores)")
     fig.tight_layout()
