@@ -21,8 +21,14 @@ The same problem for every tool, down to the NLP:
   ``make_step`` over the whole horizon. do-mpc sums its stage cost at interval starts without
   the step (sum_k L(x_k, u_k)); to pose the *same* problem the Lagrange term is integrated as
   an extra state q (q' = L, collocated like every state, i.e. the same Radau quadrature) and
-  q(T) is the Mayer term; a clock state t (t' = 1) gives the integrand the reference at the
-  collocation times. do-mpc's default rate term weighs its scaled inputs, which is ours.
+  q(T) is the Mayer term (guessed consistently: q solved from its collocation equations
+  along the guess); a clock state t (t' = 1) gives the integrand the reference at the
+  collocation times. The model is written in orv-ocp's scaled variables, so do-mpc's
+  collocation residuals (h f - sum C z) are orv-ocp's and its rate term weighs the scaled
+  controls as orv-ocp's does. do-mpc bounds the states of intervals 1..N-1 only; the last
+  interval's are bounded here too.
+- Every IPOPT gets a 300 s wall-time cap (``max_wall_time``), so a stalled peer is a failed
+  row, not a stalled benchmark.
 
 ``objective``: every tool's optimal controls replayed through orv-ocp's evaluator: CVODES with
 the Lagrange integrand as a quadrature (the verification replay), plus the rate term of the
