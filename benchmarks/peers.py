@@ -334,7 +334,7 @@ def plot_scaling(rows: list[dict], path: str) -> None:
                    if r["axis"] == axis and r["tool"] == tool]
             if not pts:
                 continue
-            v, t, ok = zip(*pts)
+            v, t, _ = zip(*pts)
             line, = ax.plot(v, t, "o-", label=f"{tool} build + solve")
             solve = [r["solve_time_s"] for r in rows if r["axis"] == axis and r["tool"] == tool]
             ax.plot(v, solve, "s--", color=line.get_color(), alpha=0.6, markersize=4,
