@@ -235,14 +235,16 @@ def run_do_mpc(case: Case) -> dict:
     mpc.set_initial_guess()
     X, U, Xc, _, _ = case.guess()
     Q, Qc = case.quadrature_guess(X, U, Xc)
-    # do-mpc's layout: ["_x", k, 0, -1] is the grid state x_k, ["_x", k + 1, 0, j] the
-    # collocation points of interval k
+    # do-mpc's layout: ["_x", k, 0, -1] is the grid state x_k; ["_x", k + 1, 0, j] for
+    # j < d the collocation points of interval k and for j = d its end state (a copy of
+    # x_{k+1}, tied to it by an equation)
     for k in range(N + 1):
         mpc.opt_x_num["_x", k, 0, -1] = np.concatenate([X[:, k] / xs, [Q[k], case.t_grid[k]]])
     for k in range(N):
         mpc.opt_x_num["_u", k, 0] = U[:, k] / us
         for j in range(s.degree):
             mpc.opt_x_num["_x", k + 1, 0, j] = np.concatenate([Xc[:, k, j] / xs, [Qc[k, j], case.t_colloc[k, j]]])
+        mpc.opt_x_num["_x", k + 1, 0, s.degree] = np.concatenate([X[:, k + 1] / xs, [Q[k + 1], case.t_grid[k + 1]]])
     # do-mpc bounds the states of intervals 1..N-1 only; bound the last interval's too
     lb, ub = np.concatenate([o.x_lb / xs, [-np.inf] * 2]), np.concatenate([o.x_ub / xs, [np.inf] * 2])
     for j in range(s.degree + 1):
