@@ -34,8 +34,9 @@ def test_every_tool_converges_to_the_same_optimum(units, intervals, rate_weight,
     assert all(row["success"] for row in r.values()), {k: v["status"] for k, v in r.items()}
     mine = r["orv_ocp"]
     for tool in ("rockit", "do-mpc"):
-        # each NLP's own value at its optimum: the same NLP, the same optimum
-        assert r[tool]["own_objective"] == pytest.approx(mine["own_objective"], rel=1e-7), tool
+        # each NLP's own value at its optimum: the same NLP, the same optimum (to about
+        # IPOPT's tolerance, 1e-6 on the scaled KKT error)
+        assert r[tool]["own_objective"] == pytest.approx(mine["own_objective"], rel=1e-6), tool
         # the replayed objective (the like-for-like figure): same controls to IPOPT's tol
         assert r[tool]["objective"] == pytest.approx(mine["objective"], rel=1e-4), tool
 
