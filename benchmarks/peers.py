@@ -85,7 +85,14 @@ class Case:
         nlp = self.task.method().transcribe(self.task.ocp)
         self.t_grid, self.t_colloc, self.h = nlp.t_grid, nlp.t_colloc, nlp.h
         T = self.task.settings.horizon
-        knots = np.union1d(np.linspace(0.0, T, 20001), np.concatenate([self.t_grid, self.t_colloc.ravel()]))
+        exact = np.unique(np.concatenate([self.t_grid, self.t_colloc.ravel()]))
+        fine = np.linspace(0.0, T, 20001)
+        # no fine knot within rounding of an exact one: two knots 1e-17 s apart make the
+        # interpolant's slope garbage there, and do-mpc differentiates F_ref(t) in its clock
+        i = np.searchsorted(exact, fine)
+        gap = np.minimum(np.abs(fine - exact[np.clip(i - 1, 0, len(exact) - 1)]),
+                         np.abs(fine - exact[np.clip(i, 0, len(exact) - 1)]))
+        knots = np.union1d(fine[gap > 1e-9 * T], exact)
         self.ref = ca.interpolant("F_ref", "linear", [knots], self.task.reference_at(knots))
 
     def guess(self):
