@@ -67,7 +67,7 @@ IPOPT = {**{k: v for k, v in IPOPT_DEFAULTS.items() if k != "sb"}, "max_wall_tim
 QUIET = {"print_level": 0, "sb": "yes"}
 
 
-def problems(quick: bool = False) -> dict:
+def problems() -> dict:
     """The benchmark's problems: the shipped 2-unit ORV and MVS tracking tasks, a 4-unit ORV."""
     out = {"orv_force_tracking": orv_ocp.load(ROOT / "problems" / "orv_force_tracking.toml"),
            "orv_4units": orv_ocp.from_dict(scaled_problem("orv", 4, 100)),
@@ -82,8 +82,8 @@ class Case:
     def __init__(self, problem):
         self.problem = problem
         self.task = build_task(problem)
-        nlp = self.task.method().transcribe(self.task.ocp)
-        self.t_grid, self.t_colloc, self.h = nlp.t_grid, nlp.t_colloc, nlp.h
+        self.nlp = self.task.method().transcribe(self.task.ocp)
+        self.t_grid, self.t_colloc, self.h = self.nlp.t_grid, self.nlp.t_colloc, self.nlp.h
         T = self.task.settings.horizon
         exact = np.unique(np.concatenate([self.t_grid, self.t_colloc.ravel()]))
         fine = np.linspace(0.0, T, 20001)
@@ -98,8 +98,7 @@ class Case:
     def guess(self):
         """orv-ocp's feedforward guess (X (nx, N+1), U (nu, N), Xc (nx, N, d)), SI, and the
         states as one linear interpolant of time through every grid and collocation point."""
-        nlp = self.task.method().transcribe(self.task.ocp)
-        X, U, Xc = feedforward_guess(self.task, nlp)
+        X, U, Xc = feedforward_guess(self.task, self.nlp)
         times = np.concatenate([self.t_grid, self.t_colloc.ravel()])
         values = np.concatenate([X, Xc.reshape(X.shape[0], -1)], axis=1)
         order = np.argsort(times, kind="stable")
@@ -374,7 +373,7 @@ def main() -> None:
     args = parser.parse_args()
     runs = 1 if args.quick else args.runs
     results = []
-    for name, problem in problems(args.quick).items():
+    for name, problem in problems().items():
         case = Case(problem)
         for tool in TOOLS:
             row = measure(tool, case, runs)
