@@ -16,6 +16,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .compiled import FunctionCompiler, c_compiler
 from .errors import ProblemError
 from .feedforward import feedforward_guess
 from .physics.energy import ENERGY_KEYS
@@ -105,11 +106,22 @@ class Solver:
     """A task's NLP and IPOPT, built once and solved many times (warm starts, new initial
     states or references: both are NLP parameters, so nothing is rebuilt)."""
 
-    def __init__(self, task: Task, *, options: dict | None = None):
+    def __init__(self, task: Task, *, options: dict | None = None,
+                 compiler: FunctionCompiler | bool | None = None):
+        """``compiler``: None follows the task's ``compile`` setting (compiled, cached, when
+        a C compiler exists), False evaluates in CasADi's virtual machine, or a
+        :class:`~orv_ocp.compiled.FunctionCompiler` of your own (another cache, flags)."""
         self.task = task
         start = time.perf_counter()
         self.nlp = task.method().transcribe(task.ocp)
         self.options = {**IPOPT_DEFAULTS, **task.settings.solver, **(options or {})}
+        if compiler is None:
+            compiler = task.settings.compile and c_compiler() is not None
+        if compiler is True:
+            compiler = FunctionCompiler()
+        self.compiler = compiler or None
+        self.functions = self.nlp.derivatives(self.compiler)
+        self.compile_time = self.compiler.compile_time if self.compiler else 0.0
         self._solvers: dict[bool, ca.Function] = {}
         self._solver(False)
         self.build_time = time.perf_counter() - start
@@ -117,11 +129,14 @@ class Solver:
     def _solver(self, warm: bool) -> ca.Function:
         if warm not in self._solvers:
             ipopt = {**self.options, **(WARM_OPTIONS if warm else {})}
-            # exact derivatives from one interval's (SX), mapped: no expansion of the NLP
+            # the NLP and its exact derivatives from one interval's (SX, maybe compiled),
+            # mapped: no expansion of the NLP, and nothing CasADi would have to differentiate
+            # again (compiled functions have no derivatives: no lam_p, no nlp_grad)
             opts = {"print_time": False, "ipopt": ipopt, "error_on_fail": False,
-                    **self.nlp.derivatives().options()}
+                    "calc_lam_p": False, "no_nlp_grad": True,
+                    **self.functions.options()}
             try:
-                self._solvers[warm] = ca.nlpsol("orv_ocp", "ipopt", self.nlp.nlp, opts)
+                self._solvers[warm] = ca.nlpsol("orv_ocp", "ipopt", self.functions.nlp, opts)
             except RuntimeError as exc:
                 raise ProblemError(f"[ocp] solver options rejected by IPOPT: "
                                    f"{str(exc).strip().splitlines()[-1]}") from None
@@ -189,6 +204,8 @@ class Solver:
         stats = {"iterations": int(st.get("iter_count", -1)), "time_s": wall,
                  "return_status": status, "build_time_s": self.build_time,
                  "guess_time_s": guess_time,
+                 "functions": "compiled" if self.compiler else "virtual machine",
+                 "compile_time_s": self.compile_time,
                  "function_time_s": t_fun, "t_wall_total": st.get("t_wall_total", wall),
                  "options": self.options}
         sol = Solution(model=model, t=times, states=states, controls=controls, energy_t=energy_t,

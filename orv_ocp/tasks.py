@@ -58,6 +58,7 @@ class OCPSettings:
     opening_smoothing: float
     verify_tolerance: float
     feedforward: bool
+    compile: bool = True
     solver: dict[str, Any] = field(default_factory=dict)
 
 
@@ -117,6 +118,7 @@ def parse_settings(problem: Problem, table: dict | None = None) -> OCPSettings:
             rule_text="between 0 and a quarter of [valve] port_width"),
         verify_tolerance=sec.positive("verify_tolerance", "dimensionless", 0.1),
         feedforward=sec.boolean("feedforward", True),
+        compile=sec.boolean("compile", True),
         solver=dict(solver),
     )
     sec.done()

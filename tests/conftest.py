@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import copy
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# compiled NLP functions go to a cache of this test session, not the user's
+os.environ.setdefault("ORV_OCP_CACHE", tempfile.mkdtemp(prefix="orv-ocp-cache-"))
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from orv_ocp import ProblemError
+from orv_ocp.compiled import FunctionCompiler
 from orv_ocp.transcription import DirectCollocation, OptimalControlProblem
 
 x, u, r = ca.SX.sym("x"), ca.SX.sym("u"), ca.SX.sym("r")
@@ -78,8 +79,8 @@ def test_pack_and_unpack_are_inverse():
     assert np.allclose(nlp.pack(*[a for a in (lambda X, U, Xc: (X, U, Xc))(*nlp.unpack(w))]), w)
 
 
-@pytest.mark.parametrize("scheme", ["radau", "legendre"])
-def test_structured_derivatives_equal_ad_of_the_whole_nlp(scheme):
+@pytest.mark.parametrize("scheme,compiled", [("radau", False), ("legendre", False), ("radau", True)])
+def test_structured_derivatives_equal_ad_of_the_whole_nlp(scheme, compiled, tmp_path):
     # two states, two controls, a rate term, a path and a terminal constraint: every kind
     # of piece and every overlap (shared grid states, previous controls, parameter u_prev)
     xs, us = ca.SX.sym("x", 2), ca.SX.sym("u", 2)
@@ -94,7 +95,7 @@ def test_structured_derivatives_equal_ad_of_the_whole_nlp(scheme):
         terminal=ca.Function("e", [xs], [ca.vertcat(xs[0] * xs[1], xs[1] ** 3)]),
         terminal_lb=np.zeros(2), terminal_ub=np.zeros(2))
     nlp = DirectCollocation(intervals=5, degree=3, scheme=scheme).transcribe(ocp)
-    D = nlp.derivatives()
+    D = nlp.derivatives(FunctionCompiler(tmp_path) if compiled else None)
     w, p, f, g = (nlp.nlp[k] for k in ("x", "p", "f", "g"))
     lam_f, lam_g = ca.MX.sym("lf"), ca.MX.sym("lg", g.numel())
     reference = ca.Function("ref", [w, p, lam_f, lam_g], [
@@ -104,6 +105,12 @@ def test_structured_derivatives_equal_ad_of_the_whole_nlp(scheme):
     args = (rng.standard_normal(w.numel()), rng.standard_normal(p.numel()), 0.7,
             rng.standard_normal(g.numel()))
     grad, jac, hess = (ca.DM(v) for v in reference(*args))
+    f_ref, g_ref = ca.Function("fg", [w, p], [f, g])(*args[:2])
+    f_val, g_val = D.nlp(*args[:2])
+    assert np.isclose(float(f_val), float(f_ref), rtol=1e-12) and float(f_ref) != 0
+    assert np.allclose(np.array(g_val), np.array(g_ref), rtol=1e-12, atol=1e-12)
+    assert np.isclose(float(D.grad_f(*args[:2])[0]), float(f_ref), rtol=1e-12)
+    assert np.allclose(np.array(D.jac_g(*args[:2])[0]), np.array(g_ref), rtol=1e-12, atol=1e-12)
     assert np.allclose(np.array(D.grad_f(*args[:2])[1]), np.array(grad), rtol=1e-12, atol=1e-12)
     assert np.allclose(np.array(D.jac_g(*args[:2])[1]), np.array(jac), rtol=1e-12, atol=1e-12)
     assert np.allclose(np.array(D.hess_lag(*args)), np.array(hess), rtol=1e-12, atol=1e-12)

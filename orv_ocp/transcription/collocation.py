@@ -151,7 +151,7 @@ class CollocationNLP:
         self.nlp = {"x": w, "p": p, "f": f, "g": ca.vertcat(*g)}
         self._pieces = (w, p, [Zk, U, Zc, Zn, Uprev], [h, Rc, Re], ca.vertcat(*residual), cost,
                         [ca.DM(self.h).T, rc, re])
-        self._derivatives = None
+        self._derivatives = {}
         self.objective_terms = None
         if ocp.lagrange_terms is not None:     # for reports only: kept out of the NLP's graph
             terms_f = ca.Function("interval_terms", args, [terms]).map(N, "serial")
@@ -173,32 +173,35 @@ class CollocationNLP:
         self.ubw = self.layout.join(np.tile(zu[:, None], N + 1), np.tile((ocp.u_ub / us)[:, None], N),
                                     np.tile(np.tile(zu, d)[:, None], N))
 
-    def derivatives(self) -> StructuredDerivatives:
-        """Exact gradient, Jacobian and Lagrangian Hessian built from one interval's
-        derivatives (see :mod:`.derivatives`), made on first use."""
-        if self._derivatives is None:
-            self._derivatives = self._structured_derivatives()
-        return self._derivatives
+    def derivatives(self, compiler=None) -> StructuredDerivatives:
+        """The NLP as a function and its exact gradient, Jacobian and Lagrangian Hessian, all
+        built from one interval's (see :mod:`.derivatives`); made on first use for each
+        ``compiler`` (None: CasADi's virtual machine; see :mod:`orv_ocp.compiled`)."""
+        if compiler not in self._derivatives:
+            self._derivatives[compiler] = self._structured_derivatives(compiler)
+        return self._derivatives[compiler]
 
-    def _structured_derivatives(self) -> StructuredDerivatives:
+    def _structured_derivatives(self, compiler) -> StructuredDerivatives:
         w, p, v, params, residual, cost, args = self._pieces
         lay, o = self.layout, self.ocp
         nx, nu, N, B = lay.nx, lay.nu, lay.intervals, lay.block
         nw, m = lay.size, residual.numel()
         k = np.arange(N)
+        x_start, x_given = ca.SX.sym("X0", nx), ca.SX.sym("x0", nx)      # X_0 = x0 (p[:nx])
+        pieces = [Piece(v=ca.vertcat(x_start, x_given),
+                        v_index=np.concatenate([np.arange(nx), nw + np.arange(nx)])[:, None],
+                        params=[], args=[], g=x_start - x_given, g_rows=np.arange(nx)[:, None])]
         window = k[None, :] * B + np.arange(B + nx)[:, None]             # Zk, U, Zc, Zn
         prev = np.where(k[None, :] > 0, (k[None, :] - 1) * B + nx, nw + nx) + np.arange(nu)[:, None]
-        pieces = [Piece(v=ca.vertcat(*v), v_index=np.vstack([window, prev]), params=params,
-                        args=args, f=cost, g=residual,
-                        g_rows=nx + k[None, :] * m + np.arange(m)[:, None])]
+        pieces.append(Piece(v=ca.vertcat(*v), v_index=np.vstack([window, prev]), params=params,
+                            args=args, f=cost, g=residual,
+                            g_rows=nx + k[None, :] * m + np.arange(m)[:, None]))
         if o.terminal is not None:
             xn = ca.SX.sym("xN", nx)
             term = o.terminal(xn * ca.DM(o.x_scale))
             pieces.append(Piece(v=xn, v_index=(N * B + np.arange(nx))[:, None], params=[], args=[],
                                 g=term, g_rows=(nx + N * m + np.arange(term.numel()))[:, None]))
-        ng = self.nlp["g"].numel()
-        linear = ca.DM(ca.Sparsity.triplet(ng, nw, list(range(nx)), list(range(nx))), 1.0)
-        return StructuredDerivatives(w, p, self.nlp["f"], self.nlp["g"], pieces, linear)
+        return StructuredDerivatives(w, p, self.nlp["g"].numel(), pieces, compiler)
 
     # -- numbers in and out ---------------------------------------------------------------
     def parameters(self, x0: np.ndarray, u_prev: np.ndarray, r_colloc: np.ndarray,
