@@ -43,6 +43,7 @@ import os
 import platform
 import statistics
 import sys
+import tempfile
 import time
 from importlib.metadata import version
 from pathlib import Path
@@ -57,6 +58,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from ocp_speed import scaled_problem
 
 import orv_ocp
+from orv_ocp.compiled import FunctionCompiler
 from orv_ocp.feedforward import feedforward_guess
 from orv_ocp.solve import IPOPT_DEFAULTS, SUCCESS, Solver
 from orv_ocp.tasks import build_task
@@ -145,17 +147,18 @@ class Case:
         return float(np.array(out["qf"])[0, -1]) + self.rate_term(U)
 
 
-def run_orv_ocp(case: Case) -> dict:
+def run_orv_ocp(case: Case, cache: str) -> dict:
+    """orv-ocp with its NLP functions compiled into (or found in) the cache folder ``cache``."""
     start = time.perf_counter()
     task = build_task(case.problem)
-    solver = Solver(task)
+    solver = Solver(task, compiler=FunctionCompiler(cache))
     build = time.perf_counter() - start
     sol = solver.solve(verify=False)
     st = sol.stats
     return {"success": st["return_status"] in SUCCESS, "status": st["return_status"],
             "own_objective": sol.objective, "iterations": st["iterations"],
             "build_time_s": build + st["guess_time_s"], "solve_time_s": st["time_s"],
-            "U": sol.controls_grid}
+            "compile_time_s": solver.compile_time, "U": sol.controls_grid}
 
 
 def run_rockit(case: Case) -> dict:
@@ -268,14 +271,36 @@ def run_do_mpc(case: Case) -> dict:
             "build_time_s": build, "solve_time_s": solve, "U": U}
 
 
-TOOLS = {"orv_ocp": (run_orv_ocp, "orv-ocp"), "rockit": (run_rockit, "rockit-meco"),
+TOOLS = {"orv_ocp": (None, "orv-ocp"), "rockit": (run_rockit, "rockit-meco"),
          "do-mpc": (run_do_mpc, "do-mpc")}
 
 
 def measure(tool: str, case: Case, runs: int) -> dict:
     """Median times over ``runs`` runs of one tool on one case; the last run's controls are
-    replayed for the objective. A tool that raises is a failed row, not a crash."""
-    fn, dist = TOOLS[tool]
+    replayed for the objective. A tool that raises is a failed row, not a crash.
+
+    orv-ocp compiles its NLP functions once per model and keeps them in a cache: its row is
+    the steady state (functions compiled by an earlier run, as for anyone who solves the
+    model a second time) and ``cold_*`` the first solve of a model, compiling counted in the
+    build (medians over ``runs`` runs, each with an empty cache)."""
+    if tool == "orv_ocp":
+        cold = []
+        with tempfile.TemporaryDirectory() as warm:
+            for _ in range(runs):
+                with tempfile.TemporaryDirectory() as empty:
+                    cold.append(run_orv_ocp(case, empty))
+            run_orv_ocp(case, warm)
+            row = _measure(tool, case, runs, lambda c: run_orv_ocp(c, warm))
+        med = statistics.median
+        row["cold_compile_time_s"] = med(x["compile_time_s"] for x in cold)
+        row["cold_build_time_s"] = med(x["build_time_s"] for x in cold)
+        row["cold_total_time_s"] = med(x["build_time_s"] + x["solve_time_s"] for x in cold)
+        return row
+    return _measure(tool, case, runs, TOOLS[tool][0])
+
+
+def _measure(tool: str, case: Case, runs: int, fn) -> dict:
+    dist = TOOLS[tool][1]
     samples = []
     for _ in range(runs):
         try:
@@ -308,6 +333,8 @@ def compare_rows(rows: list[dict]) -> dict:
                                    for r in peers},
             "faster_peer": fastest["tool"] if fastest else None,
             "speedup_vs_faster_peer": fastest["total_time_s"] / mine["total_time_s"] if fastest else None,
+            "speedup_vs_faster_peer_cold": (fastest["total_time_s"] / mine["cold_total_time_s"]
+                                            if fastest else None),
         }
     return out
 
@@ -347,6 +374,10 @@ def plot_scaling(rows: list[dict], path: str) -> None:
             solve = [r["solve_time_s"] for r in rows if r["axis"] == axis and r["tool"] == tool]
             ax.plot(v, solve, "s--", color=line.get_color(), alpha=0.6, markersize=4,
                     label=f"{tool} solve")
+            cold = [r.get("cold_total_time_s") for r in rows if r["axis"] == axis and r["tool"] == tool]
+            if all(c is not None for c in cold):
+                ax.plot(v, cold, "^:", color=line.get_color(), alpha=0.8, markersize=4,
+                        label=f"{tool} first solve (compiling)")
             bad = [(a, b) for a, b, c in pts if not c]
             if bad:
                 ax.plot(*zip(*bad), "x", color=line.get_color(), markersize=10)
@@ -380,7 +411,9 @@ def main() -> None:
             results.append(row)
             print(f"{name:<20}{tool:<9}{str(row['status'])[:26]:<28}it {row['iterations']!s:>4}  "
                   f"J {row['objective']:.8g}  build {row['build_time_s']:6.2f}  solve "
-                  f"{row['solve_time_s']:6.2f}  total {row['total_time_s']:6.2f} s", flush=True)
+                  f"{row['solve_time_s']:6.2f}  total {row['total_time_s']:6.2f} s"
+                  + (f"  (first solve, compiling: {row['cold_total_time_s']:.2f} s)"
+                     if "cold_total_time_s" in row else ""), flush=True)
     summary = compare_rows(results)
     for name, c in summary.items():
         print(name, json.dumps(c))

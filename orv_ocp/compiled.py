@@ -56,9 +56,10 @@ class FunctionCompiler:
 
     def __init__(self, directory: str | Path | None = None, *, cc: str | None = None,
                  flags: tuple[str, ...] = FLAGS):
-        self.cc = cc or c_compiler()
+        self.cc = shutil.which(cc) if cc else c_compiler()
         if self.cc is None:
-            raise SolveError("no C compiler found (set CC, or install gcc) to compile the NLP functions")
+            raise SolveError(f"no C compiler found ({cc or 'CC, gcc, cc'}) to compile the NLP "
+                             f"functions: install gcc, or set [ocp] compile = false")
         self.directory = Path(directory) if directory is not None else cache_dir()
         self.flags = tuple(flags)
         self.hits = self.misses = 0
@@ -93,7 +94,7 @@ class FunctionCompiler:
             elif failure is None:
                 failure = (err.strip().splitlines() or [f"exit code {proc.returncode}"])[-1]
             Path(c_file).unlink(missing_ok=True)
-        self.compile_time = time.perf_counter() - start
+        self.compile_time = time.perf_counter() - start if jobs else 0.0
         if failure is not None:
             raise SolveError(f"compiling the NLP functions with {self.cc} failed: {failure}")
         if jobs:

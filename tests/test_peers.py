@@ -58,3 +58,9 @@ def test_summary_reports_ratios_against_the_faster_peer(rows):
     assert entry["faster_peer"] == fastest
     assert entry["speedup_vs_faster_peer"] == pytest.approx(
         r[fastest]["total_time_s"] / r["orv_ocp"]["total_time_s"])
+    # the first solve of a model compiles its functions (an empty cache), later ones do not
+    mine = r["orv_ocp"]
+    assert mine["cold_compile_time_s"] > 0
+    assert mine["cold_build_time_s"] > mine["cold_compile_time_s"]
+    assert entry["speedup_vs_faster_peer_cold"] == pytest.approx(
+        r[fastest]["total_time_s"] / mine["cold_total_time_s"])
