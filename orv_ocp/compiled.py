@@ -66,7 +66,11 @@ class FunctionCompiler:
         self.compile_time = 0.0
 
     def __call__(self, functions: list[ca.Function]) -> list[ca.Function]:
-        self.directory.mkdir(parents=True, exist_ok=True)
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise SolveError(f"the cache folder {self.directory} for compiled functions cannot be "
+                             f"made ({exc.strerror}): set ORV_OCP_CACHE to a writable folder") from None
         libraries, jobs = [], []
         for fn in functions:
             source = _source(fn)

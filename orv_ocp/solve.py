@@ -17,7 +17,7 @@ import casadi as ca
 import numpy as np
 
 from .compiled import FunctionCompiler, c_compiler
-from .errors import ProblemError
+from .errors import ProblemError, SolveError
 from .feedforward import feedforward_guess
 from .physics.energy import ENERGY_KEYS
 from .problem import Problem, load
@@ -108,19 +108,28 @@ class Solver:
 
     def __init__(self, task: Task, *, options: dict | None = None,
                  compiler: FunctionCompiler | bool | None = None):
-        """``compiler``: None follows the task's ``compile`` setting (compiled, cached, when
-        a C compiler exists), False evaluates in CasADi's virtual machine, or a
-        :class:`~orv_ocp.compiled.FunctionCompiler` of your own (another cache, flags)."""
+        """``compiler``: None follows the task's ``compile`` setting (compiled and cached
+        when a C compiler and a writable cache exist, else CasADi's virtual machine, with the
+        reason in ``compile_note``); False: the virtual machine; True or a
+        :class:`~orv_ocp.compiled.FunctionCompiler` of your own (another cache, flags):
+        compiled, and a failure to compile is an error."""
         self.task = task
         start = time.perf_counter()
         self.nlp = task.method().transcribe(task.ocp)
         self.options = {**IPOPT_DEFAULTS, **task.settings.solver, **(options or {})}
-        if compiler is None:
+        auto = compiler is None
+        if auto:
             compiler = task.settings.compile and c_compiler() is not None
-        if compiler is True:
-            compiler = FunctionCompiler()
-        self.compiler = compiler or None
-        self.functions = self.nlp.derivatives(self.compiler)
+        self.compiler = (FunctionCompiler() if compiler is True else compiler) or None
+        self.compile_note = ""
+        try:
+            self.functions = self.nlp.derivatives(self.compiler)
+        except SolveError as exc:
+            if not auto:
+                raise
+            # compiling is a speed-up, not a requirement: say why, and run uncompiled
+            self.compiler, self.compile_note = None, str(exc)
+            self.functions = self.nlp.derivatives(None)
         self.compile_time = self.compiler.compile_time if self.compiler else 0.0
         self._solvers: dict[bool, ca.Function] = {}
         self._solver(False)
@@ -205,6 +214,7 @@ class Solver:
                  "return_status": status, "build_time_s": self.build_time,
                  "guess_time_s": guess_time,
                  "functions": "compiled" if self.compiler else "virtual machine",
+                 **({"compile_failure": self.compile_note} if self.compile_note else {}),
                  "compile_time_s": self.compile_time,
                  "function_time_s": t_fun, "t_wall_total": st.get("t_wall_total", wall),
                  "options": self.options}

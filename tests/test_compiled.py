@@ -74,3 +74,17 @@ def test_compile_setting_turns_compiling_off():
     raw["ocp"]["compile"] = "sometimes"
     with pytest.raises(orv_ocp.ProblemError, match=r"\[ocp\] compile"):
         build_task(orv_ocp.from_dict(raw))
+
+
+def test_an_unusable_cache_falls_back_to_the_virtual_machine_and_says_why(tmp_path, monkeypatch):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    with pytest.raises(SolveError, match=r"cache folder .*a-file.* cannot be made") as e:
+        FunctionCompiler(blocker)([F])
+    assert "\n" not in str(e.value)
+    monkeypatch.setenv("ORV_OCP_CACHE", str(blocker))
+    task = build_task(orv_ocp.load(PROBLEMS / "orv_force_tracking.toml"))
+    solver = Solver(task)                  # the default: compile if possible
+    assert solver.compiler is None and "cannot be made" in solver.compile_note
+    with pytest.raises(SolveError, match="cannot be made"):
+        Solver(task, compiler=True)        # asked for explicitly: an error

@@ -4,13 +4,13 @@ the built libmpc_step.so, and example.json (inputs and the Python MPC's outputs)
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from ..compiled import c_compiler
 from ..errors import SolveError
 from ..results import write_atomic, write_json
 
@@ -85,9 +85,9 @@ def generate(step: ca.Function, inputs: dict, out: Path, *, compile: bool = True
 
 def build_library(folder: Path) -> Path:
     """gcc -O2 -fPIC -shared mpc_step.c -o libmpc_step.so -lm, in ``folder``."""
-    cc = shutil.which("gcc") or shutil.which("cc")
+    cc = c_compiler()
     if cc is None:
-        raise SolveError("no C compiler (gcc) found to build libmpc_step.so")
+        raise SolveError("no C compiler (CC, gcc or cc) found to build libmpc_step.so")
     proc = subprocess.run([cc, "-O2", "-fPIC", "-shared", "mpc_step.c", "-o", "libmpc_step.so", "-lm"],
                           cwd=folder, capture_output=True, text=True)
     if proc.returncode != 0:

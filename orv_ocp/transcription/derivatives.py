@@ -137,7 +137,8 @@ class StructuredDerivatives:
 
 
 def _interval_functions(piece: Piece) -> tuple[list[ca.Function], tuple[ca.Sparsity, ...]]:
-    """One copy's value (f, g), (f, grad f), (g, jac g) and upper Hessian of the Lagrangian,
+    """One copy's value (f, g), (f, grad f), (g, jac g) and Hessian of the Lagrangian (whole:
+    the scatter keeps the global upper triangle; symmetric entries are one node after CSE),
     each derivative as the column of its nonzeros; and the local patterns of the three."""
     sigma = ca.SX.sym("sigma")
     f_loc = piece.f if piece.f is not None else ca.SX(0)
