@@ -58,7 +58,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from ocp_speed import scaled_problem
 
 import orv_ocp
-from orv_ocp.compiled import FunctionCompiler
+from orv_ocp.compiled import FunctionCompiler, c_compiler
 from orv_ocp.feedforward import feedforward_guess
 from orv_ocp.solve import IPOPT_DEFAULTS, SUCCESS, Solver
 from orv_ocp.tasks import build_task
@@ -148,10 +148,11 @@ class Case:
 
 
 def run_orv_ocp(case: Case, cache: str) -> dict:
-    """orv-ocp with its NLP functions compiled into (or found in) the cache folder ``cache``."""
+    """orv-ocp with its NLP functions compiled into (or found in) the cache folder ``cache``
+    (uncompiled on a machine without a C compiler)."""
     start = time.perf_counter()
     task = build_task(case.problem)
-    solver = Solver(task, compiler=FunctionCompiler(cache))
+    solver = Solver(task, compiler=FunctionCompiler(cache) if c_compiler() else False)
     build = time.perf_counter() - start
     sol = solver.solve(verify=False)
     st = sol.stats

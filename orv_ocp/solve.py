@@ -118,10 +118,12 @@ class Solver:
         self.nlp = task.method().transcribe(task.ocp)
         self.options = {**IPOPT_DEFAULTS, **task.settings.solver, **(options or {})}
         auto = compiler is None
+        self.compile_note = ""
         if auto:
             compiler = task.settings.compile and c_compiler() is not None
+            if task.settings.compile and not compiler:
+                self.compile_note = "no C compiler found (CC, gcc or cc)"
         self.compiler = (FunctionCompiler() if compiler is True else compiler) or None
-        self.compile_note = ""
         try:
             self.functions = self.nlp.derivatives(self.compiler)
         except SolveError as exc:

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from orv_ocp import ProblemError
-from orv_ocp.compiled import FunctionCompiler
+from orv_ocp.compiled import FunctionCompiler, c_compiler
 from orv_ocp.transcription import DirectCollocation, OptimalControlProblem
 
 x, u, r = ca.SX.sym("x"), ca.SX.sym("u"), ca.SX.sym("r")
@@ -79,7 +79,9 @@ def test_pack_and_unpack_are_inverse():
     assert np.allclose(nlp.pack(*[a for a in (lambda X, U, Xc: (X, U, Xc))(*nlp.unpack(w))]), w)
 
 
-@pytest.mark.parametrize("scheme,compiled", [("radau", False), ("legendre", False), ("radau", True)])
+@pytest.mark.parametrize("scheme,compiled", [
+    ("radau", False), ("legendre", False),
+    pytest.param("radau", True, marks=pytest.mark.skipif(c_compiler() is None, reason="no C compiler"))])
 def test_structured_derivatives_equal_ad_of_the_whole_nlp(scheme, compiled, tmp_path):
     # two states, two controls, a rate term, a path and a terminal constraint: every kind
     # of piece and every overlap (shared grid states, previous controls, parameter u_prev)

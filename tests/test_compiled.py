@@ -11,9 +11,11 @@ from conftest import PROBLEMS
 
 import orv_ocp
 from orv_ocp import SolveError
-from orv_ocp.compiled import FunctionCompiler, _prune
+from orv_ocp.compiled import FunctionCompiler, _prune, c_compiler
 from orv_ocp.solve import Solver
 from orv_ocp.tasks import build_task
+
+pytestmark = pytest.mark.skipif(c_compiler() is None, reason="no C compiler on this machine")
 
 x = ca.SX.sym("x", 3)
 F = ca.Function("f", [x], [ca.vertcat(ca.sin(x[0]) * x[1], ca.sqrt(x[2] ** 2 + 1))])
@@ -88,3 +90,9 @@ def test_an_unusable_cache_falls_back_to_the_virtual_machine_and_says_why(tmp_pa
     assert solver.compiler is None and "cannot be made" in solver.compile_note
     with pytest.raises(SolveError, match="cannot be made"):
         Solver(task, compiler=True)        # asked for explicitly: an error
+
+
+def test_no_compiler_means_uncompiled_with_the_reason(monkeypatch):
+    monkeypatch.setenv("CC", "no-such-compiler-here")
+    solver = Solver(build_task(orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")))
+    assert solver.compiler is None and solver.compile_note.startswith("no C compiler")

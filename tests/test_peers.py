@@ -14,6 +14,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import peers  # noqa: E402
 
 import orv_ocp  # noqa: E402
+from orv_ocp.compiled import c_compiler  # noqa: E402
 
 
 def _rows(units, intervals, rate_weight):
@@ -60,6 +61,8 @@ def test_summary_reports_ratios_against_the_faster_peer(rows):
         r[fastest]["total_time_s"] / r["orv_ocp"]["total_time_s"])
     # the first solve of a model compiles its functions (an empty cache), later ones do not
     mine = r["orv_ocp"]
+    if c_compiler() is None:
+        return
     assert mine["cold_compile_time_s"] > 0
     assert mine["cold_build_time_s"] > mine["cold_compile_time_s"]
     assert entry["speedup_vs_faster_peer_cold"] == pytest.approx(
