@@ -286,11 +286,10 @@ def measure(tool: str, case: Case, runs: int) -> dict:
     build (medians over ``runs`` runs, each with an empty cache)."""
     if tool == "orv_ocp":
         cold = []
-        with tempfile.TemporaryDirectory() as warm:
-            for _ in range(runs):
-                with tempfile.TemporaryDirectory() as empty:
-                    cold.append(run_orv_ocp(case, empty))
-            run_orv_ocp(case, warm)
+        with tempfile.TemporaryDirectory() as top:
+            for i in range(runs):                   # each in an empty cache
+                cold.append(run_orv_ocp(case, str(Path(top) / str(i))))
+            warm = str(Path(top) / str(runs - 1))   # the last one's compiled functions
             row = _measure(tool, case, runs, lambda c: run_orv_ocp(c, warm))
         med = statistics.median
         row["cold_compile_time_s"] = med(x["compile_time_s"] for x in cold)
@@ -340,17 +339,23 @@ def compare_rows(rows: list[dict]) -> dict:
     return out
 
 
-def scaling(quick: bool) -> list[dict]:
-    """Total time against N (2-unit ORV) and against n (N = 100), every tool, one run each."""
+def scaling(quick: bool, known: list[dict] = ()) -> list[dict]:
+    """Total time against N (2-unit ORV) and against n (N = 100), every tool, one run each;
+    a point whose problem is in ``known`` (the main rows) reuses those rows."""
     Ns = (50, 200) if quick else (50, 100, 200, 400, 800)
     ns = (1, 4) if quick else (1, 2, 4, 8)
     cases = [("N", N, orv_ocp.from_dict(scaled_problem("orv", 2, N))) for N in Ns]
     cases += [("n", n, orv_ocp.from_dict(scaled_problem("orv", n, 100))) for n in ns]
     rows = []
+    done = {(r["problem"], r["tool"]): r for r in known}
     for axis, value, problem in cases:
-        case = Case(problem)
+        case = None
         for tool in TOOLS:
-            row = {"axis": axis, "value": value, **measure(tool, case, 1)}
+            if (problem.name, tool) in done:
+                row = {"axis": axis, "value": value, **done[problem.name, tool]}
+            else:
+                case = case or Case(problem)
+                row = {"axis": axis, "value": value, **measure(tool, case, 1)}
             rows.append(row)
             print(f"scaling {axis}={value:<4}{tool:<9}{str(row['status'])[:24]:<26}it "
                   f"{row['iterations']!s:>4}  J {row['objective']:.6g}  total {row['total_time_s']:7.2f} s",
@@ -423,7 +428,7 @@ def main() -> None:
            "date": time.strftime("%Y-%m-%d"), "results": results, "summary": summary}
     _write(out, args.json)
     if args.scaling:
-        out["scaling"] = scaling(args.quick)
+        out["scaling"] = scaling(args.quick, results)
         _write(out, args.json)
         plot_scaling(out["scaling"], args.scaling)
 
