@@ -287,14 +287,19 @@ def measure(tool: str, case: Case, runs: int) -> dict:
     if tool == "orv_ocp":
         cold = []
         with tempfile.TemporaryDirectory() as top:
-            for i in range(runs):                   # each in an empty cache
-                cold.append(run_orv_ocp(case, str(Path(top) / str(i))))
-            warm = str(Path(top) / str(runs - 1))   # the last one's compiled functions
+            try:
+                for i in range(runs):                   # each in an empty cache
+                    cold.append(run_orv_ocp(case, str(Path(top) / str(i))))
+            except Exception:                           # the warm runs below report it
+                cold = []
+            warm = str(Path(top) / str(max(len(cold), 1) - 1))  # the last one's functions
             row = _measure(tool, case, runs, lambda c: run_orv_ocp(c, warm))
         med = statistics.median
-        row["cold_compile_time_s"] = med(x["compile_time_s"] for x in cold)
-        row["cold_build_time_s"] = med(x["build_time_s"] for x in cold)
-        row["cold_total_time_s"] = med(x["build_time_s"] + x["solve_time_s"] for x in cold)
+        nan = float("nan")
+        row["cold_compile_time_s"] = med(x["compile_time_s"] for x in cold) if cold else nan
+        row["cold_build_time_s"] = med(x["build_time_s"] for x in cold) if cold else nan
+        row["cold_total_time_s"] = (med(x["build_time_s"] + x["solve_time_s"] for x in cold)
+                                    if cold else nan)
         return row
     return _measure(tool, case, runs, TOOLS[tool][0])
 

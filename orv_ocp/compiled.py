@@ -1,11 +1,11 @@
 """CasADi functions compiled to machine code once, kept in an on-disk cache.
 
 CasADi evaluates SX functions in a virtual machine; the same function as C, built by the
-system's C compiler, runs 2 to 5 times faster. Compiling costs about a second per
-thousand-line function, far more than one evaluation, so every library is kept: its name is
-a hash of the generated C source and of the compiler command, and the same model and
-transcription (same constants, same structure) find it again in later runs and in other
-processes (sweep workers). Libraries are written to a temporary name and renamed into
+system's C compiler, runs 2.5 to 3.5 times faster (gcc -O0, the interval functions of a
+4-unit ORV). Compiling costs 0.3 to 3 s per model, far more than one evaluation, so every
+library is kept: its name is a hash of the generated C source and of the compiler command,
+and the same model and transcription (same constants, same structure) find it again in
+later runs and in other processes (sweep workers). Libraries are written to a temporary name and renamed into
 place, so concurrent workers never load a half-written file.
 
 The cache is ``$ORV_OCP_CACHE``, else ``$XDG_CACHE_HOME/orv-ocp``, else ``~/.cache/orv-ocp``;
@@ -77,10 +77,12 @@ class FunctionCompiler:
             key = hashlib.sha256("\0".join([self.cc, *self.flags, source]).encode()).hexdigest()
             library = self.directory / f"{fn.name()}-{key[:24]}.so"
             libraries.append(library)
-            if library.exists():
+            try:
+                os.utime(library)           # found, and now recently used: pruned last
                 self.hits += 1
-                os.utime(library)           # recently used: the last to be pruned
                 continue
+            except FileNotFoundError:
+                pass
             self.misses += 1
             fd, c_file = tempfile.mkstemp(suffix=".c", prefix=fn.name() + "-", dir=self.directory)
             with os.fdopen(fd, "w") as out:
