@@ -54,22 +54,22 @@ def scaled_problem(system: str, units: int, intervals: int) -> dict:
 
 
 def run_case(problem, repeat: int, compile: bool = True) -> dict:
-    """One cold build (empty cache) and ``repeat`` solves, each with a new Solver."""
+    """``repeat`` solves, each with a new Solver; the first builds with an empty cache (its
+    build is ``cold``), the others find its compiled functions (``builds``; with one repeat,
+    the cold build stands in)."""
     builds, ipopt, funcs, iters = [], [], [], []
-    sol = None
     with tempfile.TemporaryDirectory() as cache:
-        def new_solver():
-            return Solver(build_task(problem), compiler=FunctionCompiler(cache) if compile else False)
-        first = new_solver()
-        cold, compile_time = first.build_time, first.compile_time
         for i in range(repeat):
-            solver = first if i == 0 else new_solver()
+            solver = Solver(build_task(problem), compiler=FunctionCompiler(cache) if compile else False)
+            if i == 0:
+                cold, compile_time = solver.build_time, solver.compile_time
+            else:
+                builds.append(solver.build_time)
             sol = solver.solve()
-            builds.append(solver.build_time if i else None)
             ipopt.append(sol.stats["time_s"])
             funcs.append(sol.stats["function_time_s"])
             iters.append(sol.stats["iterations"])
-    builds = [b for b in builds if b is not None] or [cold]
+    builds = builds or [cold]
     med = statistics.median
     return {
         "problem": problem.name, "system": problem.system, "units": problem.units,
