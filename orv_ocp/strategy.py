@@ -8,12 +8,14 @@ wrong on problems nobody tuned, and each has its remedy here:
   that problem always has a solution, the same where the band can hold, and where it cannot,
   the least-violating trajectory, reported as infeasible with by how much and when the band is
   missed (the penalty raised ``PENALTY_STEPS`` times first, so a multiplier above it cannot
-  fake a miss). Any other task restarts from the other start (the static-hold trajectory
-  without the pressure loop, or the reverse); when IPOPT called the NLP infeasible and the
-  problem sets no ``pressure_max``, first with the unit pressures allowed up to
-  P_s + ``HEADROOM`` (P_s - P_T) (the default bound, 2 % above supply, is no physical limit: a
-  closed unit that the load compresses rises above supply), with a warning saying how high
-  they went (:func:`_restarts`).
+  fake a miss). When IPOPT called the NLP infeasible and the problem leaves a pressure bound
+  unset, the unit pressures are then allowed from P_T - ``HEADROOM`` (P_s - P_T) (no lower
+  than ``VACUUM_FLOOR`` of the atmosphere, absolute) to P_s + ``HEADROOM`` (P_s - P_T): the
+  default bounds, 2 % beyond tank and supply, are no physical limit (a closed unit that the
+  load compresses rises above supply; one it stretches falls below tank), with a warning
+  saying how far they went. Last, the other start (the static-hold trajectory without the
+  pressure loop, or the reverse). The first restart that converges ends them
+  (:func:`_restarts`).
 * IPOPT converges, but the replay deviates: the optimum uses a transient the grid cannot
   resolve (a unit charged or vented within one interval, a spool's step response, where the
   collocation polynomial is not the plant). Refine the mesh where the error is made: each
@@ -42,14 +44,18 @@ import numpy as np
 from .simulate import interval_errors
 from .solve import SUCCESS, Solution, Solver
 from .tasks import BAND_PENALTY, Task, build_task
+from .validity import atmosphere
 
 #: Each flagged interval becomes this many equal ones.
 SPLIT = 4
 #: ... or, for a spool with dynamics, pieces ending at these fractions of it (h/16, h/16,
 #: h/8, h/4, h/2: the first resolves the transient a command step starts).
 GRADED = np.array([1 / 16, 1 / 8, 1 / 4, 1 / 2, 1.0])
-#: After an infeasible first solve, the upper pressure bound is raised to P_s + HEADROOM (P_s - P_T).
+#: After an infeasible first solve, the pressure bounds are widened to P_s + HEADROOM (P_s - P_T)
+#: above and P_T - HEADROOM (P_s - P_T) below, but no lower than VACUUM_FLOOR of the atmosphere
+#: in absolute pressure (cavitation, or no gas, at absolute zero).
 HEADROOM = 2.0
+VACUUM_FLOOR = 0.01
 #: An unconverged attempt this many times below the returned objective gets a warning.
 LOWER_FACTOR = 10.0
 #: The elastic band's penalty is raised this many times, by this factor, while it is missed.
@@ -66,15 +72,17 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
     sol = solver.solve(warm_start=warm_start, guess=guess)
     log = [_entry("first", sol)]
     if sol.stats["return_status"] not in SUCCESS and warm_start is None and guess is None:
-        for name, other, rebuild in _restarts(task, sol):
+        infeasible = sol.stats["return_status"] == "Infeasible_Problem_Detected"
+        for name, other, rebuild, after_infeasible in _restarts(task):
+            if after_infeasible and not infeasible:
+                continue
             retry_task = (build_task(task.problem, other) if rebuild
                           else dataclasses.replace(task, settings=other))
             retry = Solver(retry_task, options=options).solve()
             log.append(_entry(name, retry))
+            infeasible |= retry.stats["return_status"] == "Infeasible_Problem_Detected"
             if _rank(retry) < _rank(sol):
                 sol = retry
-                if other.pressure_max != task.settings.pressure_max:
-                    sol.warnings.append(_above_supply(sol, other.pressure_max))
             if sol.stats["return_status"] in SUCCESS:
                 break
     sol = _hold_the_band(sol, log, options)
@@ -99,11 +107,23 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
                                         intervals=len(grid) - 1,
                                         control_hold=tuple(bool(h) for h in hold))
             fine_solver = Solver(build_task(latest.task.problem, finer), options=options)
-            latest = fine_solver.solve(guess=interpolated_guess(latest, fine_solver))
-            log.append(_entry(f"refinement {round_ + 1}" + (" (free controls)" if free else ""), latest))
+            name = f"refinement {round_ + 1}" + (" (free controls)" if free else "")
+            coarser, latest = latest, fine_solver.solve(guess=interpolated_guess(latest, fine_solver))
+            log.append(_entry(name, latest))
+            if (latest.stats["return_status"] not in SUCCESS and fine_solver.task.ocp.path is not None
+                    and finer.band_penalty == 0.0):
+                # the resolved transient may not fit in the band the coarse grid let it
+                # cheat: the same grid with the band elastic says which
+                elastic = Solver(build_task(latest.task.problem, dataclasses.replace(
+                    finer, band_penalty=BAND_PENALTY)), options=options)
+                latest = elastic.solve(guess=interpolated_guess(coarser, elastic))
+                log.append(_entry(f"{name}, elastic band (penalty {BAND_PENALTY:g})", latest))
+                latest = _hold_the_band(latest, log, options)
             if _rank(latest) <= _rank(sol):
                 sol = latest
     sol.stats["strategy"] = {"attempts": log, "intervals": sol.nlp.layout.intervals}
+    if _pressures(sol.task.settings) != _pressures(task.settings):
+        sol.warnings += [w for w in [_beyond_bounds(sol, sol.task.settings)] if w]
     lower = _lower_unconverged(sol, log)
     if lower:
         sol.warnings.append(lower)
@@ -115,11 +135,12 @@ def _hold_the_band(sol: Solution, log: list, options) -> Solution:
     penalty raised by ``PENALTY_STEP`` (up to ``PENALTY_STEPS`` times). The penalty is exact
     once it exceeds the band's multipliers: a band that can hold then holds, and one that still
     does not is reported missed, by how much and when."""
+    penalty = sol.task.settings.band_penalty
     for _ in range(PENALTY_STEPS):
         if not (sol.stats["return_status"] in SUCCESS and sol.status.startswith("infeasible")):
             break
-        s = sol.task.settings
-        raised = dataclasses.replace(s, band_penalty=s.band_penalty * PENALTY_STEP)
+        penalty *= PENALTY_STEP
+        raised = dataclasses.replace(sol.task.settings, band_penalty=penalty)
         solver = Solver(build_task(sol.task.problem, raised), options=options)
         again = solver.solve(guess=sol.primal)
         log.append(_entry(f"band penalty {raised.band_penalty:g}", again))
@@ -129,37 +150,60 @@ def _hold_the_band(sol: Solution, log: list, options) -> Solution:
     return sol
 
 
-def _restarts(task: Task, first: Solution) -> list[tuple[str, object, bool]]:
-    """The restarts after a failed first solve, in order (the first that converges ends them):
-    a min-energy band made elastic, which always has a solution and says how far the band is
-    missed where it cannot hold (an exact penalty: the same optimum where it can); otherwise,
-    after an NLP IPOPT calls infeasible in a problem that sets no ``pressure_max``, the unit
-    pressures allowed above supply (the default bound, just above it, is no physical limit: a
-    closed unit that the load compresses rises above supply), then the other start. Each:
-    (name, settings, whether the OCP must be built again: only the guess differs otherwise)."""
+def _restarts(task: Task) -> list[tuple[str, object, bool, bool]]:
+    """The restarts after a failed first solve, in order (the first that converges ends them).
+    A min-energy band is made elastic in all of them: that problem always has a solution where
+    the dynamics can hold, and says how far the band is missed where it cannot (an exact
+    penalty: the same optimum where it can). Once IPOPT has called an NLP infeasible, and when
+    the problem leaves a pressure bound unset, the unit pressures are widened beyond tank and
+    supply (:func:`_wider_pressures`: the default bounds, 2 % beyond them, are no physical
+    limit: a closed unit that the load compresses rises above supply, one it stretches falls
+    below tank). Last, the other start. Each: (name, settings, whether the OCP must be built
+    again (only the guess differs otherwise), whether it runs only after an infeasible one)."""
     s = task.settings
-    if task.ocp.path is not None and s.band_penalty == 0.0:
-        return [(f"elastic band (penalty {BAND_PENALTY:g})",
-                 dataclasses.replace(s, band_penalty=BAND_PENALTY), True)]
     out = []
-    if first.stats["return_status"] == "Infeasible_Problem_Detected" and s.pressure_max is None:
-        m = task.model
-        high = m.supply_pressure + HEADROOM * (m.supply_pressure - m.tank_pressure)
-        out.append((f"restart: pressures up to {high / 1e6:.4g} MPa",
-                    dataclasses.replace(s, pressure_max=high), True))
+    band = ""
+    if task.ocp.path is not None and s.band_penalty == 0.0:
+        s = dataclasses.replace(s, band_penalty=BAND_PENALTY)
+        band = f"elastic band (penalty {BAND_PENALTY:g})"
+        out.append((band, s, True, False))
+    also = f", {band}" if band else ""
+    if s.pressure_min is None or s.pressure_max is None:
+        low, high = _wider_pressures(task.model)
+        low = low if s.pressure_min is None else s.pressure_min
+        high = high if s.pressure_max is None else s.pressure_max
+        out.append((f"restart: pressures from {low / 1e6:.4g} to {high / 1e6:.4g} MPa{also}",
+                    dataclasses.replace(s, pressure_min=low, pressure_max=high), True, True))
     other = dataclasses.replace(s, feedforward=not s.feedforward)
-    out.append(("restart: " + ("feedforward" if other.feedforward else "static guess"), other, False))
+    out.append(("restart: " + ("feedforward" if other.feedforward else "static guess") + also,
+                other, bool(band), False))
     return out
 
 
-def _above_supply(sol: Solution, high: float) -> str:
-    """What the restart with the wider pressure bound did."""
+def _pressures(settings) -> tuple:
+    return settings.pressure_min, settings.pressure_max
+
+
+def _wider_pressures(model) -> tuple[float, float]:
+    """The widened pressure bounds [Pa gauge] (``HEADROOM``, ``VACUUM_FLOOR``)."""
+    span = model.supply_pressure - model.tank_pressure
+    floor = (VACUUM_FLOOR - 1.0) * atmosphere(model)
+    return (max(model.tank_pressure - HEADROOM * span, floor),
+            model.supply_pressure + HEADROOM * span)
+
+
+def _beyond_bounds(sol: Solution, settings) -> str:
+    """What the restart with the wider pressure bounds did."""
     m = sol.task.model
     rows = [i for i, v in enumerate(m.states) if v.dimension == "pressure"]
-    peak = float(np.max(sol.states[rows])) / m.supply_pressure if rows else float("nan")
-    return (f"the NLP was infeasible with the unit pressures bounded just above supply; solved "
-            f"with them up to {high / 1e6:.4g} MPa, they reach {peak:.3g} x supply (a closed unit "
-            f"the load compresses); set [ocp] pressure_max to bound them")
+    if not rows:
+        return ""
+    top, bottom = float(np.max(sol.states[rows])), float(np.min(sol.states[rows]))
+    return (f"the NLP was infeasible with the unit pressures bounded just beyond tank and supply; "
+            f"solved with them from {settings.pressure_min / 1e6:.4g} to "
+            f"{settings.pressure_max / 1e6:.4g} MPa, they reach {bottom / 1e3:.4g} to "
+            f"{top / 1e3:.4g} kPa gauge ({top / m.supply_pressure:.3g} x supply: a closed unit the "
+            f"load compresses or stretches); set [ocp] pressure_min and pressure_max to bound them")
 
 
 def _lower_unconverged(sol: Solution, log: list) -> str:

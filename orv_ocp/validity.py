@@ -52,13 +52,18 @@ def _spool_names(count: int) -> list[str]:
     return ["spool" if count == 1 else f"spool_{j + 1}" for j in range(count)]
 
 
+def atmosphere(model) -> float:
+    """The atmosphere [Pa] the model's gauge pressures are measured from (air states its own):
+    -atmosphere(model) gauge is absolute zero."""
+    return getattr(model.fluid, "atmosphere", ATMOSPHERE)
+
+
 def _cavitation(run: Trajectory) -> str:
     model = run.model
     names = [f"pressure_{k + 1}" for k in range(model.units)] + list(model.algebraic_names)
     gauge = np.vstack([run.signals["pressure"], run.algebraics]) if len(model.algebraics) \
         else run.signals["pressure"]
-    atmosphere = getattr(model.fluid, "atmosphere", ATMOSPHERE)    # air states its own
-    absolute = gauge + atmosphere
+    absolute = gauge + atmosphere(model)
     found = _worst(-absolute, absolute <= 0.0, run.t)
     if found is None:
         return ""
@@ -66,7 +71,7 @@ def _cavitation(run: Trajectory) -> str:
     value = float(gauge[row, i])
     what, holds = (("absolute pressure", "no gas has that") if model.fluid.kind == "air" else
                    ("cavitation", "no liquid holds that"))
-    return (f"{what}: {names[row]} falls to {value:.4g} Pa gauge ({value + atmosphere:.4g} Pa "
+    return (f"{what}: {names[row]} falls to {value:.4g} Pa gauge ({value + atmosphere(model):.4g} Pa "
             f"absolute, at or below 0) from t = {when:.4g} s{_others(count)}: {holds}, the "
             f"results there are not physical")
 

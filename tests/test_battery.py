@@ -67,7 +67,7 @@ def test_an_infeasible_first_solve_under_the_default_pressure_bound_is_restarted
     d = battery.draw(1, 9)
     sol = orv_ocp.solve(orv_ocp.from_dict(battery.problem_table(9, d)))
     names = [a["attempt"] for a in sol.stats["strategy"]["attempts"]]
-    assert names[0] == "first" and names[1].startswith("restart: pressures up to")
+    assert names[0] == "first" and names[1].startswith("restart: pressures from")
     assert sol.success
     m = sol.task.model
     rows = [i for i, v in enumerate(m.states) if v.dimension == "pressure"]

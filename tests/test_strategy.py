@@ -199,3 +199,36 @@ def test_a_confirmed_lower_unconverged_attempt_is_a_warning():
     # nor when the returned solution did not converge either (no optimum to call poor)
     Sol.stats = {"return_status": "Maximum_Iterations_Exceeded"}
     assert _lower_unconverged(Sol, [first, restart]) == ""
+
+
+def test_restarts_keep_a_band_elastic_and_widen_pressures_only_after_an_infeasible_nlp():
+    from orv_ocp.strategy import BAND_PENALTY, VACUUM_FLOOR, _restarts, _wider_pressures
+    from orv_ocp.validity import atmosphere
+
+    task = build_task(orv_ocp.load(PROBLEMS / "orv_min_energy.toml"))
+    restarts = _restarts(task)
+    names = [r[0] for r in restarts]
+    assert names[0].startswith("elastic band") and names[1].startswith("restart: pressures from")
+    assert names[2].startswith("restart: static guess")
+    # every restart of a min-energy task keeps the band elastic; only the widening waits for an
+    # infeasible NLP; each restart with other settings than the task's is built again
+    assert all(r[1].band_penalty == BAND_PENALTY for r in restarts)
+    assert [r[3] for r in restarts] == [False, True, False]
+    assert all(r[2] for r in restarts)
+    m = task.model
+    low, high = _wider_pressures(m)
+    span = m.supply_pressure - m.tank_pressure
+    assert high == pytest.approx(m.supply_pressure + 2 * span)
+    # a liquid's closed unit stretched by the load falls below tank, but not below absolute 0
+    assert low == pytest.approx(max(m.tank_pressure - 2 * span, (VACUUM_FLOOR - 1) * atmosphere(m)))
+    assert -atmosphere(m) < low < m.tank_pressure - 0.02 * span
+    widened = restarts[1][1]
+    assert (widened.pressure_min, widened.pressure_max) == (low, high)
+    # a bound the problem sets stays; the track task restarts from the other guess unrebuilt
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_force_tracking.toml").raw)
+    raw["ocp"]["pressure_max"] = "0.7 MPa"
+    track = build_task(orv_ocp.from_dict(raw))
+    r = _restarts(track)
+    assert [x[0].split(":")[0] for x in r] == ["restart", "restart"]
+    assert r[0][1].pressure_max == pytest.approx(0.7e6) and r[0][1].pressure_min == pytest.approx(low)
+    assert r[1][2] is False and r[1][1].pressure_max == pytest.approx(0.7e6)
