@@ -184,7 +184,7 @@ class Problem:
         valve = {"orv": ORV, "mvs": MVS}[self.system](ports, self.units, feed)
         spool = (IdealSpool(v.max_spool_rate) if v.spool == "ideal" else
                  DynamicSpool(v.natural_frequency, v.damping, v.gain, v.hysteresis,
-                              v.hysteresis_velocity))
+                              v.hysteresis_velocity, v.max_spool_rate))
         load = {"free": lambda: FreeLoad(),
                 "isometric": lambda: IsometricLoad(self.load.contraction),
                 "mass-spring": lambda: MassSpringLoad(self.load.mass, self.load.stiffness,

@@ -157,7 +157,7 @@ class BundleModel:
             states += [Variable(name + _suffix(j, spools), UNITS_OF[name], scale, lo, hi)
                        for name, scale, (lo, hi) in zip(spool.states_per_spool,
                                                         spool.state_scales(w),
-                                                        [travel, (-np.inf, np.inf)])]
+                                                        spool.state_bounds(travel))]
         states += [Variable(f"pressure_{k + 1}", "Pa", ps, p_lo, p_hi) for k in range(self.units)]
         length, longest = min(f.length for f in fams), max(f.length for f in fams)
         mech_scale = {"contraction": 0.05 * longest, "velocity": 0.5 * longest}

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 import casadi as ca
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -24,6 +25,10 @@ class IdealSpool:
     def state_scales(self, port_width: float) -> tuple[float, ...]:
         """Typical sizes of the spool states: the port width w [m]."""
         return (port_width,)
+
+    def state_bounds(self, travel: tuple[float, float]) -> tuple[tuple[float, float], ...]:
+        """Bounds of the position [m]: the ``travel``."""
+        return (travel,)
 
     @property
     def control_bounds(self) -> tuple[float, float]:
@@ -59,7 +64,9 @@ class DynamicSpool:
     ``natural_frequency`` f [Hz] (w_v = 2 pi f), ``damping`` D_v [-], ``gain`` K_v [m per unit
     command], ``hysteresis`` f_hs [m], and ``hysteresis_velocity`` [m/s]: the width of the
     smooth ``tanh(s' / v_h)`` that stands in for sign(s'). States ``s`` [m] and ``s'`` [m/s];
-    control ``u`` [-], nominally in [-1, 1].
+    control ``u`` [-], nominally in [-1, 1]. ``max_rate`` [m/s] (None: unbounded): the fastest
+    the spool can move (a real valve's pilot stage saturates there; this linear model does not,
+    so an OCP bounds the velocity state instead).
     """
 
     natural_frequency: float
@@ -67,6 +74,7 @@ class DynamicSpool:
     gain: float
     hysteresis: float = 0.0
     hysteresis_velocity: float = 1e-3
+    max_rate: float | None = None
 
     states_per_spool = ("spool", "spool_velocity")
     control_name = "command"
@@ -77,6 +85,11 @@ class DynamicSpool:
     def state_scales(self, port_width: float) -> tuple[float, ...]:
         """Typical sizes of the spool states: w [m] and w w_v [m/s]."""
         return (port_width, port_width * self.omega)
+
+    def state_bounds(self, travel: tuple[float, float]) -> tuple[tuple[float, float], ...]:
+        """Bounds of (s [m], s' [m/s]): the ``travel``, and +-``max_rate``."""
+        rate = np.inf if self.max_rate is None else self.max_rate
+        return (travel, (-rate, rate))
 
     @property
     def control_bounds(self) -> tuple[float, float]:
