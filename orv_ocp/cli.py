@@ -188,6 +188,7 @@ def _cmd_mpc(args) -> int:
     print(f"{problem.name}: closed loop {run.t[-1]:g} s, {len(st)} steps ({run.solver}), tracking "
           f"RMSE {run.tracking_rmse:.3g} N; step median {1e3 * np.median(st):.3g} ms, p95 "
           f"{1e3 * np.percentile(st, 95):.3g} ms, {run.qp_failures} fallbacks; wrote {path}")
+    print(run.sizing.line())
     _warn(run.warnings)
     if not run.success:
         print(f"{PROG}: mpc failed: {run.status}", file=sys.stderr)

@@ -14,7 +14,7 @@ wrong on problems nobody tuned, and each has its remedy here:
   default bounds, 2 % beyond tank and supply, are no physical limit (a closed unit that the
   load compresses rises above supply; one it stretches falls below tank), with a warning
   saying how far they went. Last, the other start (the static-hold trajectory without the
-  pressure loop, or the reverse). The first restart that converges ends them
+  pressure loop, or the reverse). The first restart that verifies ends them
   (:func:`_restarts`).
 * IPOPT converges, but the replay deviates: the optimum uses a transient the grid cannot
   resolve (a unit charged or vented within one interval, a spool's step response, where the
@@ -83,7 +83,7 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
             infeasible |= retry.stats["return_status"] == "Infeasible_Problem_Detected"
             if _rank(retry) < _rank(sol):
                 sol = retry
-            if sol.stats["return_status"] in SUCCESS:
+            if sol.success:
                 break
     sol = _hold_the_band(sol, log, options)
     coarse = sol
@@ -151,7 +151,7 @@ def _hold_the_band(sol: Solution, log: list, options) -> Solution:
 
 
 def _restarts(task: Task) -> list[tuple[str, object, bool, bool]]:
-    """The restarts after a failed first solve, in order (the first that converges ends them).
+    """The restarts after a failed first solve, in order (the first that verifies ends them).
     A min-energy band is made elastic in all of them: that problem always has a solution where
     the dynamics can hold, and says how far the band is missed where it cannot (an exact
     penalty: the same optimum where it can). Once IPOPT has called an NLP infeasible, and when

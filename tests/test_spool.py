@@ -38,3 +38,29 @@ def test_hysteresis_opposes_motion():
     accel = float(model.ode(moving, [], 0.0)[1]) + 2 * w * 0.01   # remove the damping part
     assert accel < 0 and abs(accel + w**2 * 0.06e-3 * math.tanh(10)) < 1e-6 * w**2 * 1e-3
     assert float(model.ode(still, [], 0.0)[1]) == 0.0
+
+
+def test_an_ocp_keeps_a_dynamic_spool_within_max_spool_rate():
+    # the linear servo model reaches w_v * stroke / e (0.9 m/s for a 2 mm step at 200 Hz); a
+    # real valve's pilot stage saturates at max_spool_rate, so the OCP bounds the velocity
+    # state, and the optimum's replay is then free of the speed warning
+    import copy
+
+    from conftest import PROBLEMS
+    from orv_ocp.tasks import build_task
+
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_force_tracking.toml").raw)
+    raw["valve"].update(spool="dynamic", max_spool_rate="0.2 m/s")
+    raw["ocp"].update(horizon="0.5 s", intervals=40)
+    problem = orv_ocp.from_dict(raw)
+    task = build_task(problem)
+    i = task.model.index("spool_velocity")
+    assert task.ocp.x_ub[i] == 0.2 and task.ocp.x_lb[i] == -0.2
+    sol = orv_ocp.solve(problem)
+    assert sol.success, sol.status
+    assert np.abs(sol.states[i]).max() <= 0.2 * (1 + 1e-6)
+    assert not any(w.startswith("spool faster") for w in sol.warnings)
+    # the bound is active: the unbounded optimum moves faster
+    raw["valve"]["max_spool_rate"] = "10 m/s"
+    free = orv_ocp.solve(orv_ocp.from_dict(raw))
+    assert np.abs(free.states[i]).max() > 0.2

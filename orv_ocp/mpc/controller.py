@@ -28,6 +28,7 @@ from ..physics.energy import ENERGY_KEYS
 from ..problem import Problem, from_dict
 from ..reference import Reference, parse_reference, peak
 from ..simulate import bundle_integrator, run_integrator
+from ..sizing import Sizing, sizing
 from ..solve import Solver
 from ..statics import hold, rest_state
 from ..sweep import apply
@@ -117,6 +118,7 @@ class ClosedLoop(Trajectory):
     warnings: list[str] = field(default_factory=list)
     sample_time: float | None = None
     failed_steps: list = field(default_factory=list)
+    sizing: Sizing | None = None
 
     @property
     def tracking_rmse(self) -> float:
@@ -149,6 +151,7 @@ class ClosedLoop(Trajectory):
                     "solver": self.solver, "qp_failures": self.qp_failures, "steps": int(len(st))},
             "solver": {"name": self.solver, "iterations": None, "time_s": float(np.sum(st)),
                        "return_status": self.failed_steps[0][1] if self.failed_steps else "ok"},
+            "sizing": self.sizing.to_json() if self.sizing else None,
             "warnings": list(self.warnings),
             "parameters": p.parameters(),
         }
@@ -323,6 +326,8 @@ def run_closed_loop(problem: Problem, *, solver: str | None = None,
                      step_times=np.array(times), qp_failures=len(failed), solver=mpc.solver,
                      sample_time=s.rti.sample_time, failed_steps=failed)
     run.warnings = physical_warnings(run, max_spool_rate=plant_problem.valve.max_spool_rate)
+    run.sizing = sizing(run)
+    run.warnings += run.sizing.warnings
     return run
 
 
