@@ -23,7 +23,9 @@ wrong on problems nobody tuned, and each has its remedy here:
   :func:`~orv_ocp.simulate.interval_errors`); an interval whose local error exceeds
   ``LOCAL_FRACTION`` of the tolerance is split (graded towards its start for a spool with
   dynamics, in ``SPLIT`` equal pieces otherwise), its pieces holding its control, and IPOPT
-  starts from the coarse optimum interpolated onto the new grid. Where no interval's own error
+  starts from the coarse optimum interpolated onto the new grid (a refined solve that fails is
+  retried on its grid as a failed first solve is restarted: the band elastic, the pressures
+  widened, :func:`_refined`). Where no interval's own error
   stands out, the intervals where the replay deviates are split. At most ``[ocp] refinements``
   rounds (default 2; 0 turns refinement off), each refining the previous round's grid. Where
   that does not verify, as many rounds again from the coarse optimum, splitting where the
@@ -106,19 +108,8 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
             finer = dataclasses.replace(latest.task.settings, grid=tuple(grid),
                                         intervals=len(grid) - 1,
                                         control_hold=tuple(bool(h) for h in hold))
-            fine_solver = Solver(build_task(latest.task.problem, finer), options=options)
             name = f"refinement {round_ + 1}" + (" (free controls)" if free else "")
-            coarser, latest = latest, fine_solver.solve(guess=interpolated_guess(latest, fine_solver))
-            log.append(_entry(name, latest))
-            if (latest.stats["return_status"] not in SUCCESS and fine_solver.task.ocp.path is not None
-                    and finer.band_penalty == 0.0):
-                # the resolved transient may not fit in the band the coarse grid let it
-                # cheat: the same grid with the band elastic says which
-                elastic = Solver(build_task(latest.task.problem, dataclasses.replace(
-                    finer, band_penalty=BAND_PENALTY)), options=options)
-                latest = elastic.solve(guess=interpolated_guess(coarser, elastic))
-                log.append(_entry(f"{name}, elastic band (penalty {BAND_PENALTY:g})", latest))
-                latest = _hold_the_band(latest, log, options)
+            latest = _refined(latest, finer, name, log, options)
             if _rank(latest) <= _rank(sol):
                 sol = latest
     sol.stats["strategy"] = {"attempts": log, "intervals": sol.nlp.layout.intervals}
@@ -128,6 +119,35 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
     if lower:
         sol.warnings.append(lower)
     return sol
+
+
+def _refined(coarse: Solution, finer, name: str, log: list, options) -> Solution:
+    """Solve ``coarse``'s task on the ``finer`` settings from ``coarse`` interpolated. A failure
+    is retried on the same grid as the restarts are: with a min-energy band made elastic (the
+    transient the coarse grid could not resolve may not fit in the band the coarse grid let it
+    cheat), then, after an NLP IPOPT calls infeasible, with the pressure bounds the problem
+    leaves unset widened (the resolved transient may pump a closed unit beyond supply)."""
+    problem = coarse.task.problem
+
+    def attempt(settings, label):
+        solver = Solver(build_task(problem, settings), options=options)
+        sol = solver.solve(guess=interpolated_guess(coarse, solver))
+        log.append(_entry(label, sol))
+        return sol
+
+    sol = attempt(finer, name)
+    settings, labels = finer, [name]
+    if sol.stats["return_status"] not in SUCCESS and coarse.task.ocp.path is not None \
+            and settings.band_penalty == 0.0:
+        settings = dataclasses.replace(settings, band_penalty=BAND_PENALTY)
+        labels.append(f"elastic band (penalty {BAND_PENALTY:g})")
+        sol = attempt(settings, ", ".join(labels))
+    wider = _widened(settings, coarse.task.model)
+    if sol.stats["return_status"] == "Infeasible_Problem_Detected" and wider:
+        settings, label = wider
+        labels.append(label)
+        sol = attempt(settings, ", ".join(labels))
+    return _hold_the_band(sol, log, options)
 
 
 def _hold_the_band(sol: Solution, log: list, options) -> Solution:
@@ -168,12 +188,9 @@ def _restarts(task: Task) -> list[tuple[str, object, bool, bool]]:
         band = f"elastic band (penalty {BAND_PENALTY:g})"
         out.append((band, s, True, False))
     also = f", {band}" if band else ""
-    if s.pressure_min is None or s.pressure_max is None:
-        low, high = _wider_pressures(task.model)
-        low = low if s.pressure_min is None else s.pressure_min
-        high = high if s.pressure_max is None else s.pressure_max
-        out.append((f"restart: pressures from {low / 1e6:.4g} to {high / 1e6:.4g} MPa{also}",
-                    dataclasses.replace(s, pressure_min=low, pressure_max=high), True, True))
+    wider = _widened(s, task.model)
+    if wider:
+        out.append((f"restart: {wider[1]}{also}", wider[0], True, True))
     other = dataclasses.replace(s, feedforward=not s.feedforward)
     out.append(("restart: " + ("feedforward" if other.feedforward else "static guess") + also,
                 other, bool(band), False))
@@ -190,6 +207,18 @@ def _wider_pressures(model) -> tuple[float, float]:
     floor = (VACUUM_FLOOR - 1.0) * atmosphere(model)
     return (max(model.tank_pressure - HEADROOM * span, floor),
             model.supply_pressure + HEADROOM * span)
+
+
+def _widened(settings, model) -> tuple[object, str] | None:
+    """``settings`` with the pressure bounds they leave unset widened (:func:`_wider_pressures`),
+    and a label; None when both are set."""
+    if settings.pressure_min is not None and settings.pressure_max is not None:
+        return None
+    low, high = _wider_pressures(model)
+    low = low if settings.pressure_min is None else settings.pressure_min
+    high = high if settings.pressure_max is None else settings.pressure_max
+    return (dataclasses.replace(settings, pressure_min=low, pressure_max=high),
+            f"pressures from {low / 1e6:.4g} to {high / 1e6:.4g} MPa")
 
 
 def _beyond_bounds(sol: Solution, settings) -> str:
