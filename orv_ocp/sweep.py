@@ -40,7 +40,8 @@ from .errors import ProblemError
 from .physics.energy import ENERGY_KEYS
 
 RESULT_COLUMNS = ("status", "success", "objective", "tracking_rmse",
-                  *ENERGY_KEYS, "throttling", "replay_supply", "replay_throttling", "solve_time_s")
+                  *ENERGY_KEYS, "throttling", "replay_supply", "replay_throttling",
+                  "metering_fraction", "solve_time_s")
 
 
 @dataclass(frozen=True)
@@ -168,7 +169,8 @@ def run_case(base: dict, base_dir: str, case: str, params: dict) -> dict:
                    tracking_rmse=sol.tracking_rmse, **{k: e[k] for k in ENERGY_KEYS},
                    throttling=e["throttling"])
         replay = sol.replay_energy_summary() or {}
-        row.update(replay_supply=replay.get("supply"), replay_throttling=replay.get("throttling"))
+        row.update(replay_supply=replay.get("supply"), replay_throttling=replay.get("throttling"),
+                   metering_fraction=sol.sizing.metering_fraction if sol.sizing else None)
     except Exception as exc:     # a case's failure is data, not the sweep's end
         reason = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
         row.update(status=f"error: {reason}", success=False)

@@ -38,6 +38,7 @@ def test_orv_trajectory_maps_exactly_onto_the_mvs_without_crossflow():
     raw = copy.deepcopy(base.raw)
     raw["valve"].update(SEED_NO_CROSSFLOW, radial_clearance="0 mm")
     raw["ocp"].update(intervals=30, horizon="1 s")
+    raw["ocp"]["reference"] = {**raw["ocp"]["reference"], "frequency": "0.5 Hz"}
     problem = orv_ocp.from_dict(raw)
     orv = Solver(build_task(variant(problem, "orv"))).solve()
     mvs_solver = Solver(build_task(variant(problem, "mvs")))

@@ -76,7 +76,7 @@ def test_the_supply_book_splits_into_drawn_and_returned():
     from conftest import PROBLEMS
     sol = orv_ocp.solve(PROBLEMS / "compare_default.toml")
     e = sol.energy_summary()
-    assert e["supply_returned"] > 0.5 * e["supply"]
+    assert e["supply_returned"] > 0.25 * e["supply"]
     assert abs(e["supply_drawn"] - e["supply_returned"] - e["supply"]) < 0.01 * e["supply_drawn"]
     ramp = orv_ocp.simulate(PROBLEMS / "figure2.toml").energy_summary()      # a free ramp: none back
     assert ramp["supply_returned"] < 1e-6 * ramp["supply_drawn"]

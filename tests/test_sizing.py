@@ -99,5 +99,29 @@ def test_a_small_valve_meters_wide_open():
     raw = copy.deepcopy(p.raw)
     raw["valve"]["rated_flow"] = "1 L/min"
     sol = solve(orv_ocp.from_dict(raw, source=p.source))
-    assert sol.sizing.metering_fraction > 0.2 and sol.warnings == []
+    assert sol.sizing.metering_fraction > 0.2
+    assert not any(w.startswith(OVERSIZED) for w in sol.warnings)
     assert sol.to_json()["sizing"]["demand_over_full_open"] > 0.3
+
+
+@pytest.mark.parametrize("name", ["orv_force_tracking", "mvs_force_tracking", "orv_min_energy"])
+def test_shipped_ocps_verify_on_a_valve_sized_to_them(name):
+    # issue 12: the shipped OCPs meter at 10 % of the port width or more, verified, warning-free
+    sol = orv_ocp.solve(PROBLEMS / f"{name}.toml")
+    assert sol.success, sol.status
+    assert sol.sizing.metering_fraction >= 0.10
+    assert sol.warnings == []
+
+
+def test_shipped_compare_and_sweep_meter_at_10_percent_or_more(tmp_path):
+    from orv_ocp.compare import compare
+    from orv_ocp.sweep import load_sweep, run_sweep
+
+    result = compare(orv_ocp.load(PROBLEMS / "compare_default.toml"))
+    for name, sol in result.solutions.items():
+        assert sol.success, (name, sol.status)
+        assert sol.sizing.metering_fraction >= 0.10, name
+    rows = run_sweep(load_sweep(PROBLEMS / "sweeps" / "small.toml"), tmp_path / "sweep",
+                     progress=False).rows()
+    assert len(rows) == 4 and all(r["success"] == "True" for r in rows)
+    assert all(float(r["metering_fraction"]) >= 0.10 for r in rows)

@@ -205,7 +205,10 @@ def test_restarts_keep_a_band_elastic_and_widen_pressures_only_after_an_infeasib
     from orv_ocp.strategy import BAND_PENALTY, VACUUM_FLOOR, _restarts, _wider_pressures
     from orv_ocp.validity import atmosphere
 
-    task = build_task(orv_ocp.load(PROBLEMS / "orv_min_energy.toml"))
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_min_energy.toml").raw)
+    for key in ("pressure_min", "pressure_max"):
+        raw["ocp"].pop(key, None)
+    task = build_task(orv_ocp.from_dict(raw))
     restarts = _restarts(task)
     names = [r[0] for r in restarts]
     assert names[0].startswith("elastic band") and names[1].startswith("restart: pressures from")

@@ -96,7 +96,8 @@ def test_static_reach_is_the_supply_pressure_fixed_point():
 
 def test_reference_above_reach_is_refused_naming_time_and_reach(tmp_path):
     text = (PROBLEMS / "orv_force_tracking.toml").read_text().replace(
-        'mean = "140 N", amplitude = "100 N"', 'mean = "250 N", amplitude = "60 N"')
+        'mean = "140 N", amplitude = "100 N", frequency = "0.75 Hz"',
+        'mean = "250 N", amplitude = "60 N", frequency = "0.5 Hz"')
     path = tmp_path / "too_strong.toml"
     path.write_text(text)
     with pytest.raises(ProblemError, match=r"static reach of 285\.5 N .* from t = 0\.20\d* s, to 310 N "
