@@ -1,6 +1,6 @@
 """A battery of random optimal control problems of the kind users write, solved as they come.
 
-    python benchmarks/battery.py [--cases N] [--seed S] [--out DIR] [--json OUT]
+    python benchmarks/battery.py [--cases N] [--seed S] [--out DIR] [--json OUT] [--workers K]
                                  [--timeout SECONDS] [--resume] [--ipopt KEY=VALUE ...]
 
 A seeded generator draws force-tracking and min-energy problems: ORV or MVS, 1 to 6 units, an
@@ -31,6 +31,7 @@ import os
 import statistics
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -335,12 +336,15 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, help="write the rows and the summary here")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per case (600)")
     ap.add_argument("--resume", action="store_true", help="skip the cases already in battery.jsonl")
+    ap.add_argument("--workers", type=int, default=1, help="cases solved at a time (1)")
     ap.add_argument("--ipopt", action="append", default=[], metavar="KEY=VALUE",
                     help="an IPOPT option written into every case's [ocp.solver] (repeatable): "
                          "to measure options across the battery, not on one problem")
     args = ap.parse_args(argv)
     if args.cases < 1:
         ap.error(f"--cases must be at least 1 (got {args.cases})")
+    if args.workers < 1:
+        ap.error(f"--workers must be at least 1 (got {args.workers})")
 
     cases = generate(args.cases, args.seed)
     options = {}
@@ -360,15 +364,21 @@ def main(argv=None) -> int:
     done = {(r["seed"], r["case"]) for r in read_rows(log)} if args.resume else set()
     if not args.resume and log.exists():
         log.unlink()
-    for (cid, d, _), path in zip(cases, paths):
-        if (args.seed, cid) in done:
-            continue
+    def run(case):
+        (cid, d, _), path = case
         row = {"seed": args.seed, "case": cid, **{k: d[k] for k in FACTORS},
                "file": str(path.relative_to(args.out))}
         row.update(solve_in_child(path, args.out / "results" / f"{cid}.json", args.timeout))
-        _append(log, row)
-        print(f"{cid}: {_short(row)}, {row.get('iterations', '-')} iterations, "
-              f"{_fmt(row.get('solve_time_s'))} s", flush=True)
+        return row
+
+    todo = [c for c in zip(cases, paths) if (args.seed, c[0][0]) not in done]
+    # each case solves in its own child process: threads only wait for them
+    with ThreadPoolExecutor(max_workers=args.workers) as pool:
+        for future in as_completed([pool.submit(run, c) for c in todo]):
+            row = future.result()
+            _append(log, row)
+            print(f"{row['case']}: {_short(row)}, {row.get('iterations', '-')} iterations, "
+                  f"{_fmt(row.get('solve_time_s'))} s", flush=True)
     ids = {cid for cid, _, _ in cases}
     rows = [r for r in read_rows(log) if r["seed"] == args.seed and r["case"] in ids]
     text = markdown(rows)

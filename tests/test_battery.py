@@ -1,6 +1,7 @@
 """The battery's generator: deterministic for a seed, and every problem file it writes loads,
 validates and is feasible at rest (no solves here)."""
 
+import json
 import sys
 import tomllib
 
@@ -73,3 +74,18 @@ def test_an_infeasible_first_solve_under_the_default_pressure_bound_is_restarted
     rows = [i for i, v in enumerate(m.states) if v.dimension == "pressure"]
     assert sol.states[rows].max() > 1.1 * m.supply_pressure
     assert any(w.startswith("the NLP was infeasible with the unit pressures bounded") for w in sol.warnings)
+
+
+def test_workers_must_be_positive(capsys):
+    with pytest.raises(SystemExit) as exc:
+        battery.main(["--cases", "1", "--workers", "0"])
+    assert exc.value.code == 2 and "--workers must be at least 1 (got 0)" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_two_workers_write_every_row_and_the_summary(tmp_path):
+    assert battery.main(["--cases", "2", "--workers", "2", "--out", str(tmp_path),
+                         "--json", str(tmp_path / "b.json")]) == 0
+    rows = battery.read_rows(tmp_path / "battery.jsonl")
+    assert sorted(r["case"][:3] for r in rows) == ["000", "001"]
+    assert json.loads((tmp_path / "b.json").read_text())["summary"]["cases"] == 2
