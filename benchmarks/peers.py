@@ -1,7 +1,7 @@
 """orv-ocp against rockit and do-mpc on the very same force-tracking OCPs.
 
     pip install '.[bench]'
-    python benchmarks/peers.py [--quick] [--runs 3] --json OUT.json [--scaling OUT.png]
+    python benchmarks/peers.py [--quick] [--runs 3] --json OUT.json [--scaling OUT.png] [--shipped-sine]
 
 The same problem for every tool, down to the NLP:
 - orv-ocp's own CasADi functions: the ODE and the Lagrange integrand; one reference function of
@@ -69,22 +69,31 @@ IPOPT = {**{k: v for k, v in IPOPT_DEFAULTS.items() if k != "sb"}, "max_wall_tim
 QUIET = {"print_level": 0, "sb": "yes"}
 
 
-def seed_valve(path) -> orv_ocp.Problem:
+#: The sine this benchmark has measured since it was written. The shipped files moved to 0.75 Hz
+#: on 2026-12-15 (so that their 4 L/min valve meters at 10 % of its port or more);
+#: ``--shipped-sine`` measures theirs instead.
+SINE_FREQUENCY = "0.5 Hz"
+
+
+def seed_valve(path, frequency: str | None = SINE_FREQUENCY) -> orv_ocp.Problem:
     """A shipped problem on the seed's sharp-edged valve (an ODE; the peers are posed ODEs
-    here), with the ORV's eq. 4 crossflow: the NLP this benchmark has always measured."""
+    here), with the ORV's eq. 4 crossflow, its sine at ``frequency`` (None: the file's): the
+    NLP this benchmark has always measured."""
     problem = orv_ocp.load(path)
     raw = dict(problem.raw)
     raw["valve"] = {**raw.get("valve", {}), "model": "seed", "radial_clearance": "0 mm",
                     **({"crossflow": True} if problem.system == "orv" else {})}
+    if frequency is not None:
+        raw["ocp"] = {**raw["ocp"], "reference": {**raw["ocp"]["reference"], "frequency": frequency}}
     return orv_ocp.from_dict(raw, source=problem.source)
 
 
-def problems() -> dict:
-    """The benchmark's problems: the shipped 2-unit ORV and MVS tracking tasks, a 4-unit ORV,
-    all on the seed's valve."""
-    out = {"orv_force_tracking": seed_valve(ROOT / "problems" / "orv_force_tracking.toml"),
+def problems(frequency: str | None = SINE_FREQUENCY) -> dict:
+    """The benchmark's problems: the shipped 2-unit ORV and MVS tracking tasks (their sine at
+    ``frequency``), a 4-unit ORV, all on the seed's valve."""
+    out = {"orv_force_tracking": seed_valve(ROOT / "problems" / "orv_force_tracking.toml", frequency),
            "orv_4units": orv_ocp.from_dict(scaled_problem("orv", 4, 100)),
-           "mvs_force_tracking": seed_valve(ROOT / "problems" / "mvs_force_tracking.toml")}
+           "mvs_force_tracking": seed_valve(ROOT / "problems" / "mvs_force_tracking.toml", frequency)}
     return out
 
 
@@ -429,10 +438,12 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--json", required=True)
     parser.add_argument("--scaling", metavar="PNG", help="also run the scaling sweep and plot it here")
+    parser.add_argument("--shipped-sine", action="store_true",
+                        help=f"the 2-unit tasks at the shipped files' sine, not {SINE_FREQUENCY}")
     args = parser.parse_args()
     runs = 1 if args.quick else args.runs
     results = []
-    for name, problem in problems().items():
+    for name, problem in problems(None if args.shipped_sine else SINE_FREQUENCY).items():
         case = Case(problem)
         for tool in TOOLS:
             row = measure(tool, case, runs)

@@ -296,9 +296,13 @@ class Solver:
         if verify:
             sol.verification = verify_by_replay(sol, x0)
             sol.stats["verify_time_s"] = sol.verification.get("time_s", 0.0)
-            if ok and not sol.verification["passed"]:
+            v = sol.verification
+            if violation and status in SUCCESS and not v["passed"]:
+                sol.status += (f"; the replay on the problem's own model deviates from that "
+                               f"trajectory by {v['max_deviation']:.3g} (scaled, tolerance "
+                               f"{v['tolerance']:g}): the miss is the collocation's")
+            if ok and not v["passed"]:
                 sol.success = False
-                v = sol.verification
                 sol.status = (f"unverified: {status}, but the replay on the problem's own model "
                               f"deviates by {v['max_deviation']:.3g} (scaled, tolerance "
                               f"{v['tolerance']:g}) in {v['worst_state']} at t = "

@@ -97,8 +97,9 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
         for round_ in range(task.settings.refinements):
             # refine the latest grid (the refinements accumulate: an optimum that moved its
             # transient elsewhere gets that place refined too); keep the best
+            # (a band reported missed is refined too, so that the miss is the plant's)
             if (sol.success or latest.stats["return_status"] not in SUCCESS
-                    or not _deviates(latest) or latest.status.startswith("infeasible")):
+                    or not _deviates(latest) or latest.verification.get("passed")):
                 break
             if free:            # (the coarse grid holds nothing: neither do these)
                 grid = refined_grid(latest)
@@ -156,8 +157,10 @@ def _hold_the_band(sol: Solution, log: list, options) -> Solution:
     once it exceeds the band's multipliers: a band that can hold then holds, and one that still
     does not is reported missed, by how much and when."""
     penalty = sol.task.settings.band_penalty
+    top = BAND_PENALTY * PENALTY_STEP ** PENALTY_STEPS     # (a refined grid keeps its raised one)
     for _ in range(PENALTY_STEPS):
-        if not (sol.stats["return_status"] in SUCCESS and sol.status.startswith("infeasible")):
+        if not (sol.stats["return_status"] in SUCCESS and sol.status.startswith("infeasible")
+                and penalty * PENALTY_STEP <= top * (1 + 1e-9)):
             break
         penalty *= PENALTY_STEP
         raised = dataclasses.replace(sol.task.settings, band_penalty=penalty)
