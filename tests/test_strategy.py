@@ -177,6 +177,8 @@ def test_a_band_that_cannot_hold_is_reported_missed_by_how_much_and_when():
     grid = np.isin(sol.t, sol.nlp.t_grid[1:])
     assert 20.0 < missed and np.isclose(error[grid].max() - 5.0, missed, rtol=0.05)
     assert 0.2 <= when <= 0.25
+    # the miss is refined like an unverified optimum: it holds on the replay, or says it does not
+    assert ("the miss is the collocation's" in sol.status) == (not sol.verification["passed"])
 
 
 def test_a_confirmed_lower_unconverged_attempt_is_a_warning():
@@ -235,3 +237,17 @@ def test_restarts_keep_a_band_elastic_and_widen_pressures_only_after_an_infeasib
     assert [x[0].split(":")[0] for x in r] == ["restart", "restart"]
     assert r[0][1].pressure_max == pytest.approx(0.7e6) and r[0][1].pressure_min == pytest.approx(low)
     assert r[1][2] is False and r[1][1].pressure_max == pytest.approx(0.7e6)
+
+
+def test_a_missed_band_the_replay_does_not_confirm_says_so():
+    # the same impossible step through a 200 Hz servo spool on 20 ms intervals, not refined:
+    # the least-violating trajectory is the collocation's, not the plant's, and the status says so
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_min_energy.toml").raw)
+    raw["valve"].update(spool="dynamic")
+    raw["ocp"].update(horizon="0.4 s", intervals=20, refinements=0, reference={
+        "kind": "steps", "times": [0.0, 0.2], "values": ["60 N", "250 N"], "rise_time": "0.02 s"})
+    sol = orv_ocp.solve(orv_ocp.from_dict(raw))
+    assert not sol.success and sol.status.startswith("infeasible: the band")
+    assert not sol.verification["passed"]
+    assert sol.status.endswith("the miss is the collocation's")
+    assert f"deviates from that trajectory by {sol.verification['max_deviation']:.3g}" in sol.status
