@@ -53,7 +53,7 @@ SPLIT = 4
 #: ... or, for a spool with dynamics, pieces ending at these fractions of it (h/16, h/16,
 #: h/8, h/4, h/2: the first resolves the transient a command step starts).
 GRADED = np.array([1 / 16, 1 / 8, 1 / 4, 1 / 2, 1.0])
-#: After an infeasible first solve, the pressure bounds are widened to P_s + HEADROOM (P_s - P_T)
+#: After an NLP IPOPT calls infeasible, the pressure bounds are widened to P_s + HEADROOM (P_s - P_T)
 #: above and P_T - HEADROOM (P_s - P_T) below, but no lower than VACUUM_FLOOR of the atmosphere
 #: in absolute pressure (cavitation, or no gas, at absolute zero).
 HEADROOM = 2.0
@@ -138,10 +138,10 @@ def _refined(coarse: Solution, finer, name: str, log: list, options) -> Solution
 
     sol = attempt(finer, name)
     settings, labels = finer, [name]
-    if sol.stats["return_status"] not in SUCCESS and coarse.task.ocp.path is not None \
-            and settings.band_penalty == 0.0:
-        settings = dataclasses.replace(settings, band_penalty=BAND_PENALTY)
-        labels.append(f"elastic band (penalty {BAND_PENALTY:g})")
+    elastic = _elastic(settings, coarse.task)
+    if sol.stats["return_status"] not in SUCCESS and elastic:
+        settings, label = elastic
+        labels.append(label)
         sol = attempt(settings, ", ".join(labels))
     wider = _widened(settings, coarse.task.model)
     if sol.stats["return_status"] == "Infeasible_Problem_Detected" and wider:
@@ -186,9 +186,9 @@ def _restarts(task: Task) -> list[tuple[str, object, bool, bool]]:
     s = task.settings
     out = []
     band = ""
-    if task.ocp.path is not None and s.band_penalty == 0.0:
-        s = dataclasses.replace(s, band_penalty=BAND_PENALTY)
-        band = f"elastic band (penalty {BAND_PENALTY:g})"
+    elastic = _elastic(s, task)
+    if elastic:
+        s, band = elastic
         out.append((band, s, True, False))
     also = f", {band}" if band else ""
     wider = _widened(s, task.model)
@@ -212,6 +212,15 @@ def _wider_pressures(model) -> tuple[float, float]:
             model.supply_pressure + HEADROOM * span)
 
 
+def _elastic(settings, task: Task) -> tuple[object, str] | None:
+    """``settings`` with the task's hard force band made elastic (``BAND_PENALTY``), and a
+    label; None when the task has no band or it is elastic already."""
+    if task.ocp.path is None or settings.band_penalty != 0.0:
+        return None
+    return (dataclasses.replace(settings, band_penalty=BAND_PENALTY),
+            f"elastic band (penalty {BAND_PENALTY:g})")
+
+
 def _widened(settings, model) -> tuple[object, str] | None:
     """``settings`` with the pressure bounds they leave unset widened (:func:`_wider_pressures`),
     and a label; None when both are set."""
@@ -225,7 +234,7 @@ def _widened(settings, model) -> tuple[object, str] | None:
 
 
 def _beyond_bounds(sol: Solution, settings) -> str:
-    """What the restart with the wider pressure bounds did."""
+    """What the solve with the wider pressure bounds (a restart's or a refinement's) did."""
     m = sol.task.model
     rows = [i for i, v in enumerate(m.states) if v.dimension == "pressure"]
     if not rows:

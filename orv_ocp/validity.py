@@ -63,7 +63,8 @@ def _cavitation(run: Trajectory) -> str:
     names = [f"pressure_{k + 1}" for k in range(model.units)] + list(model.algebraic_names)
     gauge = np.vstack([run.signals["pressure"], run.algebraics]) if len(model.algebraics) \
         else run.signals["pressure"]
-    absolute = gauge + atmosphere(model)
+    atm = atmosphere(model)
+    absolute = gauge + atm
     found = _worst(-absolute, absolute <= 0.0, run.t)
     if found is None:
         return ""
@@ -71,7 +72,7 @@ def _cavitation(run: Trajectory) -> str:
     value = float(gauge[row, i])
     what, holds = (("absolute pressure", "no gas has that") if model.fluid.kind == "air" else
                    ("cavitation", "no liquid holds that"))
-    return (f"{what}: {names[row]} falls to {value:.4g} Pa gauge ({value + atmosphere(model):.4g} Pa "
+    return (f"{what}: {names[row]} falls to {value:.4g} Pa gauge ({value + atm:.4g} Pa "
             f"absolute, at or below 0) from t = {when:.4g} s{_others(count)}: {holds}, the "
             f"results there are not physical")
 
