@@ -35,6 +35,9 @@ VARIANTS: dict[str, dict] = {
     "mu_min 1e-9": {"mu_min": 1e-9},
     "never-monotone": {"adaptive_mu_globalization": "never-monotone-mode"},
     "mu_init 1e-3": {"mu_init": 1e-3},
+    "monotone": {"mu_strategy": "monotone"},
+    "kkt-error globalization": {"adaptive_mu_globalization": "kkt-error"},
+    "bound_push 1e-2": {"bound_push": 1e-2, "bound_frac": 1e-2},
 }
 
 

@@ -44,6 +44,11 @@ WARM_OPTIONS: dict[str, Any] = {
     "warm_start_init_point": "yes", "mu_init": 1e-5, "warm_start_bound_push": 1e-9,
     "warm_start_slack_bound_push": 1e-9, "warm_start_mult_bound_push": 1e-9,
 }
+#: A primal guess that is the optimum of a nearby NLP (a coarser grid's, interpolated; a smaller
+#: band penalty's): IPOPT's adaptive barrier starts at mu = 0.1 and walks the iterate away from it
+#: (case 029 of the battery: 814 iterations on its first refinement); a monotone barrier from a
+#: small mu stays near it (benchmarks/README.md "Battery", session h).
+NEAR_OPTIONS: dict[str, Any] = {"mu_strategy": "monotone", "mu_init": 1e-5}
 SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 #: Largest rms of the replay's force error over the reference's peak for a verified optimum
 #: (MODEL.md 6).
@@ -157,7 +162,8 @@ class Solver:
         self.task = task
         start = time.perf_counter()
         self.nlp = task.method().transcribe(task.ocp)
-        self.options = {**IPOPT_DEFAULTS, **task.settings.solver, **(options or {})}
+        self._chosen = {**task.settings.solver, **(options or {})}     # the user's win
+        self.options = {**IPOPT_DEFAULTS, **self._chosen}
         auto = compiler is None
         self.compile_note = ""
         if auto:
@@ -174,14 +180,17 @@ class Solver:
             self.compiler, self.compile_note = None, str(exc)
             self.functions = self.nlp.derivatives(None)
         self.compile_time = self.compiler.compile_time if self.compiler else 0.0
-        self._solvers: dict[bool, ca.Function] = {}
-        self._solver(False)
+        self._solvers: dict[str, ca.Function] = {}
+        self._solver("cold")
         self.build_time = time.perf_counter() - start
         self._built_unreported = True      # the first solve's total_time_s counts the build
 
-    def _solver(self, warm: bool) -> ca.Function:
-        if warm not in self._solvers:
-            ipopt = {**self.options, **(WARM_OPTIONS if warm else {})}
+    def _solver(self, start: str) -> ca.Function:
+        """IPOPT for a ``start``: "cold" (a guess of no NLP's), "warm" (primal and dual of this
+        NLP's optimum: ``WARM_OPTIONS``), "near" (a nearby NLP's optimum: ``NEAR_OPTIONS``)."""
+        if start not in self._solvers:
+            extra = {"cold": {}, "warm": WARM_OPTIONS, "near": NEAR_OPTIONS}[start]
+            ipopt = {**self.options, **{k: v for k, v in extra.items() if k not in self._chosen}}
             # the NLP and its exact derivatives from one interval's (SX, maybe compiled),
             # mapped: no expansion of the NLP, and nothing CasADi would have to differentiate
             # again (compiled functions have no derivatives: no lam_p, no nlp_grad)
@@ -189,11 +198,11 @@ class Solver:
                     "calc_lam_p": False, "no_nlp_grad": True,
                     **self.functions.options()}
             try:
-                self._solvers[warm] = ca.nlpsol("orv_ocp", "ipopt", self.functions.nlp, opts)
+                self._solvers[start] = ca.nlpsol("orv_ocp", "ipopt", self.functions.nlp, opts)
             except RuntimeError as exc:
                 raise ProblemError(f"[ocp] solver options rejected by IPOPT: "
                                    f"{str(exc).strip().splitlines()[-1]}") from None
-        return self._solvers[warm]
+        return self._solvers[start]
 
     def reference_samples(self) -> tuple[np.ndarray, np.ndarray]:
         """F_ref at the collocation points (1, N, d) and at t_1..t_N (1, N)."""
@@ -225,12 +234,13 @@ class Solver:
     def solve(self, *, warm_start: dict | None = None, guess: np.ndarray | None = None,
               x0: np.ndarray | None = None, u_prev: np.ndarray | None = None,
               reference: tuple[np.ndarray, np.ndarray] | None = None,
-              verify: bool = True) -> Solution:
+              verify: bool = True, near: bool = False) -> Solution:
         """Solve from the task's initial state (or ``x0``, SI). Start from ``warm_start``
         (:meth:`Solution.warm_start`: primal and dual), or from a primal ``guess`` (a decision
         vector, e.g. ``solver.pack(X, U, Xc)``), or from the feedforward.
         ``u_prev``: the control before t = 0 (for the rate term); ``reference``: F_ref at the
-        collocation points (1, N, d) and grid points (1, N) instead of the task's own (MPC)."""
+        collocation points (1, N, d) and grid points (1, N) instead of the task's own (MPC).
+        ``near``: the ``guess`` is the optimum of a nearby NLP (``NEAR_OPTIONS``)."""
         called = time.perf_counter()
         task, nlp = self.task, self.nlp
         x0 = task.x0 if x0 is None else np.asarray(x0, float)
@@ -245,7 +255,8 @@ class Solver:
         else:
             w0, guess_time = self.initial_guess()
             args = {"x0": w0}
-        solver = self._solver(warm_start is not None)
+        solver = self._solver("warm" if warm_start is not None else
+                              "near" if near and guess is not None else "cold")
         start = time.perf_counter()
         out = solver(p=p, lbx=nlp.lbw, ubx=nlp.ubw, lbg=nlp.lbg, ubg=nlp.ubg, **args)
         wall = time.perf_counter() - start

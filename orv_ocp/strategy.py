@@ -132,7 +132,7 @@ def _refined(coarse: Solution, finer, name: str, log: list, options) -> Solution
 
     def attempt(settings, label):
         solver = Solver(build_task(problem, settings), options=options)
-        sol = solver.solve(guess=interpolated_guess(coarse, solver))
+        sol = solver.solve(guess=interpolated_guess(coarse, solver), near=True)
         log.append(_entry(label, sol))
         return sol
 
@@ -165,7 +165,7 @@ def _hold_the_band(sol: Solution, log: list, options) -> Solution:
         penalty *= PENALTY_STEP
         raised = dataclasses.replace(sol.task.settings, band_penalty=penalty)
         solver = Solver(build_task(sol.task.problem, raised), options=options)
-        again = solver.solve(guess=sol.primal)
+        again = solver.solve(guess=sol.primal, near=True)
         log.append(_entry(f"band penalty {raised.band_penalty:g}", again))
         holds = again.stats["return_status"] in SUCCESS and not again.status.startswith("infeasible")
         if holds or _rank(again) <= _rank(sol):
@@ -268,6 +268,7 @@ def _lower_unconverged(sol: Solution, log: list) -> str:
 def _entry(name: str, sol: Solution) -> dict:
     return {"attempt": name, "status": sol.status, "intervals": sol.nlp.layout.intervals,
             "iterations": sol.stats["iterations"], "objective": sol.objective,
+            "time_s": sol.stats.get("total_time_s", float("nan")),
             "verified": sol.success, "replay_passed": bool(sol.verification.get("passed"))}
 
 
