@@ -38,6 +38,7 @@ VARIANTS: dict[str, dict] = {
     "monotone": {"mu_strategy": "monotone"},
     "kkt-error globalization": {"adaptive_mu_globalization": "kkt-error"},
     "bound_push 1e-2": {"bound_push": 1e-2, "bound_frac": 1e-2},
+    "limited-memory": {"hessian_approximation": "limited-memory"},
 }
 
 

@@ -181,6 +181,7 @@ class Solver:
             self.functions = self.nlp.derivatives(None)
         self.compile_time = self.compiler.compile_time if self.compiler else 0.0
         self._solvers: dict[str, ca.Function] = {}
+        self._ipopt: dict[str, dict] = {}           # each start's IPOPT options
         self._solver("cold")
         self.build_time = time.perf_counter() - start
         self._built_unreported = True      # the first solve's total_time_s counts the build
@@ -191,6 +192,7 @@ class Solver:
         if start not in self._solvers:
             extra = {"cold": {}, "warm": WARM_OPTIONS, "near": NEAR_OPTIONS}[start]
             ipopt = {**self.options, **{k: v for k, v in extra.items() if k not in self._chosen}}
+            self._ipopt[start] = ipopt
             # the NLP and its exact derivatives from one interval's (SX, maybe compiled),
             # mapped: no expansion of the NLP, and nothing CasADi would have to differentiate
             # again (compiled functions have no derivatives: no lam_p, no nlp_grad)
@@ -255,13 +257,15 @@ class Solver:
         else:
             w0, guess_time = self.initial_guess()
             args = {"x0": w0}
-        solver = self._solver("warm" if warm_start is not None else
-                              "near" if near and guess is not None else "cold")
+        start_kind = ("warm" if warm_start is not None else
+                      "near" if near and guess is not None else "cold")
+        solver = self._solver(start_kind)
         start = time.perf_counter()
         out = solver(p=p, lbx=nlp.lbw, ubx=nlp.ubw, lbg=nlp.lbg, ubg=nlp.ubg, **args)
         wall = time.perf_counter() - start
         st = solver.stats()
         sol = self._solution(out, st, p, x0, wall, guess_time, verify)
+        sol.stats.update(start=start_kind, options=self._ipopt[start_kind])
         total = time.perf_counter() - called
         if self._built_unreported:
             total += self.build_time

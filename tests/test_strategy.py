@@ -4,18 +4,22 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import sys
 
 import numpy as np
 import pytest
 
 import orv_ocp
 from orv_ocp.objective import TrackingCost
-from orv_ocp.solve import Solver
+from orv_ocp.solve import SUCCESS, Solver
 from orv_ocp.simulate import interval_errors, replay
 from orv_ocp.strategy import (GRADED, LOCAL_FRACTION, SPLIT, interpolated_guess, refined_grid,
                               refinement, solve_verified)
 from orv_ocp.tasks import build_task
-from conftest import PROBLEMS
+from conftest import PROBLEMS, ROOT
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import battery  # noqa: E402
 
 
 class _Fake:
@@ -124,6 +128,30 @@ def test_the_interpolated_guess_keeps_the_coarse_controls(mvs_first):
     assert np.max(np.abs(np.array(res))) < 1e-6 * solver.task.model.alg_scale.max()
 
 
+@pytest.mark.slow
+def test_a_refinement_started_near_the_coarse_optimum_verifies_where_a_cold_start_does_not():
+    # battery case 005 (seed 1: a 3-unit MVS with dynamic spools on a 38 L/min valve, steps):
+    # its first solve converges but the replay deviates; from the coarse optimum interpolated
+    # onto the refined grid, IPOPT's adaptive barrier (mu from 0.1) took 500 iterations to an
+    # unverified optimum when measured, the near start (NEAR_OPTIONS) 388 to a verified one
+    _, _, table = battery.generate(6, seed=1)[5]
+    task = build_task(orv_ocp.from_dict(table))
+    first = Solver(task).solve()
+    assert first.stats["return_status"] in SUCCESS and not first.success
+    grid, hold = refinement(first)
+    finer = dataclasses.replace(task.settings, grid=tuple(grid), intervals=len(grid) - 1,
+                                control_hold=tuple(bool(h) for h in hold))
+    runs = {}
+    for near in (False, True):
+        solver = Solver(build_task(task.problem, finer))
+        runs[near] = solver.solve(guess=interpolated_guess(first, solver), near=near)
+    assert runs[True].success and not runs[False].success
+    assert runs[True].stats["iterations"] < runs[False].stats["iterations"]
+    assert runs[True].stats["start"] == "near" and runs[False].stats["start"] == "cold"
+    assert runs[True].stats["options"]["mu_strategy"] == "monotone"
+    assert runs[False].stats["options"]["mu_strategy"] == "adaptive"     # the default untouched
+
+
 def test_no_refinement_when_turned_off(mvs_first):
     task, _ = mvs_first
     off = dataclasses.replace(task, settings=dataclasses.replace(task.settings, refinements=0))
@@ -157,7 +185,9 @@ def test_the_same_problem_gives_the_same_answer_every_run():
     runs = [orv_ocp.solve(PROBLEMS / "compare_default.toml") for _ in range(2)]
     assert runs[0].objective == runs[1].objective
     assert np.array_equal(runs[0].primal, runs[1].primal)
-    assert runs[0].stats["strategy"]["attempts"] == runs[1].stats["strategy"]["attempts"]
+    untimed = [[{k: v for k, v in a.items() if k != "time_s"} for a in r.stats["strategy"]["attempts"]]
+               for r in runs]
+    assert untimed[0] == untimed[1]
 
 
 def test_a_band_that_cannot_hold_is_reported_missed_by_how_much_and_when():
