@@ -23,9 +23,10 @@ wrong on problems nobody tuned, and each has its remedy here:
   :func:`~orv_ocp.simulate.interval_errors`); an interval whose local error exceeds
   ``LOCAL_FRACTION`` of the tolerance is split (graded towards its start for a spool with
   dynamics, in ``SPLIT`` equal pieces otherwise), its pieces holding its control, and IPOPT
-  starts from the coarse optimum interpolated onto the new grid (a refined solve that fails is
-  retried on its grid as a failed first solve is restarted: the band elastic, the pressures
-  widened, :func:`_refined`). Where no interval's own error
+  starts from the coarse optimum interpolated onto the new grid, near it (``NEAR_OPTIONS``: a
+  monotone barrier from a small mu; a cold start when that does not converge), and a refined
+  solve that IPOPT calls infeasible is retried on its grid as a failed first solve is
+  restarted: the band elastic, the pressures widened (:func:`_refined`). Where no interval's own error
   stands out, the intervals where the replay deviates are split. At most ``[ocp] refinements``
   rounds (default 2; 0 turns refinement off), each refining the previous round's grid. Where
   that does not verify, as many rounds again from the coarse optimum, splitting where the
@@ -130,13 +131,18 @@ def _refined(coarse: Solution, finer, name: str, log: list, options) -> Solution
     leaves unset widened (the resolved transient may pump a closed unit beyond supply)."""
     problem = coarse.task.problem
 
-    def attempt(settings, label):
+    def attempt(settings, label, near=True):
         solver = Solver(build_task(problem, settings), options=options)
-        sol = solver.solve(guess=interpolated_guess(coarse, solver), near=True)
+        sol = solver.solve(guess=interpolated_guess(coarse, solver), near=near)
         log.append(_entry(label, sol))
         return sol
 
     sol = attempt(finer, name)
+    if sol.stats["return_status"] not in (*SUCCESS, "Infeasible_Problem_Detected"):
+        # the near start lost the coarse optimum (iteration limit, restoration failure):
+        # the same guess from IPOPT's own cold start
+        cold = attempt(finer, f"{name}, cold start", near=False)
+        sol = cold if _rank(cold) <= _rank(sol) else sol
     settings, labels = finer, [name]
     elastic = _elastic(settings, coarse.task)
     if sol.stats["return_status"] not in SUCCESS and elastic:
