@@ -47,11 +47,10 @@ WARM_OPTIONS: dict[str, Any] = {
 #: A primal guess that is the optimum of a nearby NLP (a coarser grid's, interpolated; a smaller
 #: band penalty's): IPOPT's adaptive barrier starts at mu = 0.1 and walks the iterate away from it
 #: (case 029 of the battery: 814 iterations on its first refinement); a monotone barrier from a
-#: small mu stays near it (benchmarks/README.md "Battery", session h).
-#: A near start that needs more than max_iter iterations has left the nearby optimum (the
-#: refinements of 9 battery cases took 55 to 632, and one ran to the iteration limit): it stops
-#: there, and the strategy retries the grid from a cold start.
-NEAR_OPTIONS: dict[str, Any] = {"mu_strategy": "monotone", "mu_init": 1e-5, "max_iter": 600}
+#: small mu stays near it (benchmarks/README.md "IPOPT options and the solve strategy").
+#: (A cap of 600 iterations on near starts lost three verified battery cases whose refinements
+#: need 630 to 1100: the limit stays IPOPT_DEFAULTS'.)
+NEAR_OPTIONS: dict[str, Any] = {"mu_strategy": "monotone", "mu_init": 1e-5}
 SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 #: Largest rms of the replay's force error over the reference's peak for a verified optimum
 #: (MODEL.md 6).

@@ -14,7 +14,7 @@ import pytest
 
 import orv_ocp
 from orv_ocp.mpc.codegen import generate
-from orv_ocp.mpc.controller import MPC, plant_step, run_closed_loop
+from orv_ocp.mpc.controller import MPC, parse_mpc, plant_step, run_closed_loop
 from orv_ocp.mpc.radau import lu_solve, radau_sensitivity_step, radau_stage_guess, radau_step
 from orv_ocp.mpc.rti import build_rti_step
 from orv_ocp.physics.energy import ENERGY_KEYS, balance_residual
@@ -42,6 +42,25 @@ def test_closed_loop_tracks_within_10_percent(closed_loop):
     # it follows the steps and the sine: late in the run the error is small
     late = run.t > 0.8
     assert np.max(np.abs(run.signals["force"][0][late] - run.force_ref[late])) < 0.1 * peak
+
+
+def test_orv_mpc_runs_a_valve_sized_to_it_warning_free(closed_loop):
+    # issue 12: the shipped MPC problem meters its valve (the 4 L/min G771) at 10 % of the port
+    # width or more; no cavitation, no spool beyond its stroke or rate, no oversized warning
+    assert closed_loop.sizing.metering_fraction >= 0.10
+    assert closed_loop.warnings == []
+    assert closed_loop.tracking_rmse < 0.03 * np.max(np.abs(closed_loop.force_ref))
+
+
+def test_one_sided_guidance_recruits_where_the_two_sided_pull_holds_the_spool_back(closed_loop):
+    # the two-sided pull towards the partial unit's holding position resists the opening that
+    # charges it: on the sized valve it tracked at 12.4 N (and cavitated) where the one-sided
+    # guidance tracks at 4.4 N (measured, same weight)
+    p = orv_ocp.load(PROBLEM)
+    s = parse_mpc(p)
+    two = dataclasses.replace(p, mpc=dataclasses.replace(s, rti=dataclasses.replace(s.rti, one_sided=False)))
+    run = run_closed_loop(two)
+    assert run.tracking_rmse > 2.0 * closed_loop.tracking_rmse
 
 
 @pytest.fixture(scope="module")

@@ -76,7 +76,7 @@ def parse_mpc(problem: Problem) -> MPCSettings:
         sample_time=sec.positive("sample_time", "time", "1 ms"),
         force_scale=sec.positive("force_scale", "force", max(peak(reference, duration), 1.0)),
         rate_weight=sec.nonnegative("rate_weight", "dimensionless", 1e-2),
-        guidance_weight=sec.nonnegative("guidance_weight", "dimensionless", 0.1),
+        guidance_weight=sec.nonnegative("guidance_weight", "dimensionless", 1.0),
         degree=sec.integer("radau_degree", 2, minimum=1, maximum=9),
         newton=sec.integer("newton_iterations", 3, minimum=1, maximum=20),
     )

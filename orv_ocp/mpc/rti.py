@@ -53,7 +53,8 @@ class RTISettings:
     sample_time: float = 1e-3
     force_scale: float = 100.0
     rate_weight: float = 1e-4
-    guidance_weight: float = 0.1
+    guidance_weight: float = 1.0
+    one_sided: bool = True
     damping: float = 1e-6
     degree: int = 2
     newton: int = 3
@@ -78,7 +79,7 @@ def build_rti_step(model: BundleModel, s: RTISettings) -> ca.Function:
         X = step.mapaccum("horizon", N)(x0, U)                   # states at t_1 .. t_N
         F = _force(model).map(N)(X, U)
         S_pos = ca.vertcat(*[X[j * per, :] for j in range(nu)])  # (nu, N)
-        r = residuals(F, S_pos, U, x0, ref)
+        r = residuals(F, S_pos, U, x0, ref, _guidance_mask(model, s, x0, ref, S_pos))
         J = ca.jacobian(r, w)
         # Gauss-Newton: min 0.5 |r + J du|^2 + 0.5 damping |du|^2
         H = J.T @ J + s.damping * ca.DM.eye(N * nu)
@@ -128,20 +129,42 @@ def _force(model: BundleModel) -> ca.Function:
 
 
 def _residual_function(model: BundleModel, s: RTISettings) -> ca.Function:
-    """``residuals(F [1, N], S [nu, N], U [nu, N], x0, ref [N]) -> r``: the least-squares
-    residuals of the step, from the predicted forces F [N], spool positions S [m] and controls
-    U: the OCP's own tracking cost, the control increments, and the guidance."""
+    """``residuals(F [1, N], S [nu, N], U [nu, N], x0, ref [N], M [nu, N]) -> r``: the
+    least-squares residuals of the step, from the predicted forces F [N], spool positions S [m]
+    and controls U: the OCP's own tracking cost, the control increments, and the guidance,
+    where the mask M (:func:`_guidance_mask`) is 1."""
     nx, nu, N = len(model.states), len(model.controls), s.horizon
     F, Sp, U = ca.SX.sym("F", 1, N), ca.SX.sym("S", nu, N), ca.SX.sym("U", nu, N)
-    x0, ref = ca.SX.sym("x0", nx), ca.SX.sym("ref", N)
+    x0, ref, M = ca.SX.sym("x0", nx), ca.SX.sym("ref", N), ca.SX.sym("M", nu, N)
     cost = TrackingCost.for_model(model, s.force_scale, s.rate_weight)   # the OCP's own cost
     r_track, r_rate = cost.residuals(F.T, ref, ca.vec(U[:, 1:] - U[:, :-1]))
-    # guidance: a weak pull of each spool towards where the static inverse of the force map
-    # holds ref (the partial unit's switch point): where no flow responds to the spool (a unit at
-    # supply pressure, the next one open to tank) it is the only gradient, so RTI recruits
-    target = ca.horzcat(*[hold_spools(model, x0, ref[k]) for k in range(N)])
-    r_guide = np.sqrt(s.guidance_weight / N) * ca.vec(Sp - target) / model.valve.ports.port_width
-    return ca.Function("residuals", [F, Sp, U, x0, ref], [ca.vertcat(r_track, r_rate, r_guide)])
+    # guidance: a pull of each spool towards where the static inverse of the force map holds
+    # ref (the partial unit's switch point), one-sided (the mask): where no flow responds to the
+    # spool (a unit at supply pressure, the next one open to tank) it is the only gradient, so
+    # RTI recruits; past the switch point it lets go, so the partial unit's port can open
+    target = guidance_targets(model, x0, ref, N)
+    r_guide = np.sqrt(s.guidance_weight / N) * ca.vec(M * (Sp - target)) / model.valve.ports.port_width
+    return ca.Function("residuals", [F, Sp, U, x0, ref, M], [ca.vertcat(r_track, r_rate, r_guide)])
+
+
+def guidance_targets(model: BundleModel, x0, ref, N: int):
+    """The guidance's spool targets (nu, N) [m]: :func:`hold_spools` of each ref."""
+    return ca.horzcat(*[hold_spools(model, x0, ref[k]) for k in range(N)])
+
+
+def _guidance_mask(model: BundleModel, s: RTISettings, x0, ref, Sp):
+    """Where the guidance acts (nu, N) at the linearisation point's spool positions Sp: all of
+    the horizon when two-sided; one-sided (``s.one_sided``), only where a spool is short of its
+    target on the side the force must move to (below it while the measured force is under ref,
+    above it while over). The target is the partial unit's holding position: charging that unit
+    needs its port open past it, which a two-sided pull resists, most on a small valve."""
+    N = s.horizon
+    if not s.one_sided:
+        return ca.DM.ones(Sp.shape)
+    target = guidance_targets(model, x0, ref, N)
+    F0 = _force(model)(x0, ca.DM.zeros(len(model.controls)))
+    rising = ca.repmat(ca.reshape(ref, 1, N) > F0, Sp.shape[0], 1)
+    return ca.if_else(rising, Sp < target, Sp > target)
 
 
 def _forward_condensing(model: BundleModel, s: RTISettings, x0, U, ref, residuals):
@@ -189,11 +212,14 @@ def _condense(model: BundleModel, s: RTISettings, residuals) -> ca.Function:
             Sp.append(X[j * per, k])
             dS.append(ca.horzcat(M[j * per, :], ca.DM(1, (N - k - 1) * nu)))
     F, Sp = ca.horzcat(*F), ca.reshape(ca.vertcat(*Sp), nu, N)
-    r = residuals(F, Sp, U, x0, ref)
-    # r is linear in F, S and U (the guidance target depends on x0 and ref only)
+    mask = _guidance_mask(model, s, x0, ref, Sp)
+    r = residuals(F, Sp, U, x0, ref, mask)
+    # r is linear in F, S and U (the guidance target depends on x0 and ref only; its mask is
+    # the linearisation point's)
     Fs, Ss, Us = ca.SX.sym("F", 1, N), ca.SX.sym("S", nu, N), ca.SX.sym("U", nu, N)
-    rs = residuals(Fs, Ss, Us, x0, ref)
-    r_F, r_S, r_U = (ca.sparsify(ca.evalf(ca.jacobian(rs, ca.vec(v)))) for v in (Fs, Ss, Us))
+    rs = residuals(Fs, Ss, Us, x0, ref, mask)
+    r_F, r_U = (ca.sparsify(ca.evalf(ca.jacobian(rs, ca.vec(v)))) for v in (Fs, Us))
+    r_S = ca.jacobian(rs, ca.vec(Ss))
     J = r_F @ ca.vertcat(*dF) + r_S @ ca.vertcat(*dS) + r_U
     H = ca.tril(J.T @ J) + s.damping * ca.DM.eye(N * nu)       # the lower triangle only
     return ca.Function("condense", [x0, ref, w, X, A, B], [H, J.T @ r],
