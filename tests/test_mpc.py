@@ -55,7 +55,7 @@ def test_orv_mpc_runs_a_valve_sized_to_it_warning_free(closed_loop):
 def test_one_sided_guidance_recruits_where_the_two_sided_pull_holds_the_spool_back(closed_loop):
     # the two-sided pull towards the partial unit's holding position resists the opening that
     # charges it: on the sized valve it tracked at 12.4 N (and cavitated) where the one-sided
-    # guidance tracks at 4.4 N (measured, same weight)
+    # guidance tracks at 4.3 N (measured, same weight)
     p = orv_ocp.load(PROBLEM)
     s = parse_mpc(p)
     two = dataclasses.replace(p, mpc=dataclasses.replace(s, rti=dataclasses.replace(s.rti, one_sided=False)))
@@ -205,12 +205,16 @@ def test_forward_condensing_equals_ad_condensing(closed_loop):
 def test_the_qp_fallback_when_a_bound_binds():
     """Where the unconstrained Gauss-Newton step leaves the rate or the stroke bounds, the
     Cholesky path hands over to qrqp: the same step as qrqp alone, on the bound."""
-    mpc = MPC(orv_ocp.load(PROBLEM))
+    # a spool rate of 0.2 m/s: from rest at a 400 N reference the unconstrained step asks for
+    # 0.4 m/s (the 4 L/min valve's own 0.5 m/s never binds from these states)
+    raw = copy.deepcopy(orv_ocp.load(PROBLEM).raw)
+    raw["valve"]["max_spool_rate"] = "0.2 m/s"
+    mpc = MPC(orv_ocp.from_dict(raw, source=PROBLEM))
     s = mpc.settings.rti
     qrqp = build_rti_step(mpc.model, dataclasses.replace(s, qp="qrqp"))
     x = mpc.initial_state()
     top = mpc.model.valve.travel[1]
-    for s0, w0, bound in ((x[0], 0.5, "rate"), (top - 0.002, 0.5, "stroke")):
+    for s0, w0, bound in ((x[0], 0.2, "rate"), (top - 0.002, 0.2, "stroke")):
         x[0] = s0
         args = (x, np.full(20, 400.0), np.full(20, w0))
         got, want = mpc.step_function(*args), qrqp(*args)
@@ -218,7 +222,7 @@ def test_the_qp_fallback_when_a_bound_binds():
             np.testing.assert_allclose(np.array(a), np.array(b), rtol=1e-9, atol=1e-12)
         u = np.array(got[1]).ravel()
         if bound == "rate":
-            assert np.any(np.isclose(u, 0.5, atol=1e-9))
+            assert np.any(np.isclose(u, 0.2, atol=1e-9))
         else:
             assert np.max(x[0] + 1e-3 * np.cumsum(np.r_[float(got[0]), u[:-1]])) == pytest.approx(top, abs=1e-9)
 

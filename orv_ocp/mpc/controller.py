@@ -35,7 +35,7 @@ from ..sweep import apply
 from ..tasks import build_task, parse_settings
 from ..trajectory import Trajectory
 from ..validity import physical_warnings
-from .rti import RTISettings, build_rti_step, hold_spools
+from .rti import RTISettings, build_rti_step, hold_spools, one_sided_mask
 
 SOLVERS = ("rti", "ipopt")
 
@@ -188,7 +188,7 @@ class MPC:
                            crossflow_width=problem.valve.crossflow_width, opening_smoothing=0.0)
             task = build_task(problem, parse_settings(problem, ocp))
             task = dataclasses.replace(task, ocp=dataclasses.replace(
-                task.ocp, lagrange=_guided(task, s.rti.guidance_weight, N * h)))
+                task.ocp, lagrange=_guided(task, s.rti.guidance_weight, N * h, s.rti.one_sided)))
             self.nlp_solver = Solver(task, options={"max_iter": 100})
             nx = len(self.model.states)      # X_0 = the measurement, whatever it is
             self.nlp_solver.nlp.lbw[:nx], self.nlp_solver.nlp.ubw[:nx] = -np.inf, np.inf
@@ -237,7 +237,7 @@ class MPC:
         return np.array(out)
 
 
-def _guided(task, weight: float, horizon: float) -> ca.Function:
+def _guided(task, weight: float, horizon: float, one_sided: bool = True) -> ca.Function:
     """The task's Lagrange integrand plus the RTI's guidance (:func:`.rti.hold_spools`):
     ``(weight / T) * sum_j ((s_j - s_hold_j(x, F_ref)) / w)^2``, a weak pull of each spool towards
     where the static inverse of the force map holds the reference (where no flow responds to
@@ -246,7 +246,11 @@ def _guided(task, weight: float, horizon: float) -> ca.Function:
     x, z, u, r = model.x, model.z, model.u, ca.SX.sym("r")
     per = len(model.spool.states_per_spool)
     spools = ca.vertcat(*[x[j * per] for j in range(model.valve.spools)])
-    pull = (spools - hold_spools(model, x, r)) / model.valve.ports.port_width
+    target = hold_spools(model, x, r)
+    pull = (spools - target) / model.valve.ports.port_width
+    if one_sided:       # as the RTI's: where the spool is short of it on the force's side
+        force = model.signals(x=x, z=z, u=u)["force"]
+        pull = pull * one_sided_mask(model, r - force, target - spools, task.settings.force_scale)
     return ca.Function("L", [x, z, u, r],
                        [task.ocp.lagrange(x, z, u, r) + weight / horizon * ca.sumsqr(pull)])
 

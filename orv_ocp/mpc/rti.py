@@ -39,6 +39,8 @@ from ..physics.bundle import BundleModel
 from .radau import radau_sensitivity_step, radau_stage_guess, radau_step
 
 CONDENSING = ("forward", "ad")
+#: The one-sided guidance's switches are smooth over this fraction of their scales.
+MASK_WIDTH = 0.01
 QP_SOLVERS = ("cholesky", "qrqp")
 
 
@@ -163,8 +165,24 @@ def _guidance_mask(model: BundleModel, s: RTISettings, x0, ref, Sp):
         return ca.DM.ones(Sp.shape)
     target = guidance_targets(model, x0, ref, N)
     F0 = _force(model)(x0, ca.DM.zeros(len(model.controls)))
-    rising = ca.repmat(ca.reshape(ref, 1, N) > F0, Sp.shape[0], 1)
-    return ca.if_else(rising, Sp < target, Sp > target)
+    rising = ca.repmat(ca.reshape(ref, 1, N) - F0, Sp.shape[0], 1)
+    return one_sided_mask(model, rising, target - Sp, s.force_scale)
+
+
+def one_sided_mask(model: BundleModel, force_short, spool_short, force_scale: float):
+    """The one-sided guidance's weight (0 to 1) from how far the force is short of the
+    reference (``force_short`` = F_ref - F [N]) and the spool of its target (``spool_short`` =
+    target - s [m]): 1 where the spool is short on the side the force must move to, 0 past it.
+    The switches are smooth (over ``MASK_WIDTH`` of the force scale and of the port width): the
+    step stays a continuous function of its inputs, so rounding cannot flip it."""
+    rising = _step(force_short / (MASK_WIDTH * force_scale))
+    short = _step(spool_short / (MASK_WIDTH * model.valve.ports.port_width))
+    return rising * short + (1 - rising) * (1 - short)
+
+
+def _step(z):
+    """A smooth unit step of z: 0 below -1, 1 above 1."""
+    return 0.5 * (1 + ca.tanh(2 * z))
 
 
 def _forward_condensing(model: BundleModel, s: RTISettings, x0, U, ref, residuals):
