@@ -26,8 +26,8 @@ wrong on problems nobody tuned, and each has its remedy here:
   starts from the coarse optimum interpolated onto the new grid, near it (``NEAR_OPTIONS``: a
   monotone barrier from a small mu; a cold start when that does not converge), and a refined
   solve that IPOPT calls infeasible is retried on its grid as a failed first solve is
-  restarted: the band elastic, the pressures widened (:func:`_refined`). Where no interval's own error
-  stands out, the intervals where the replay deviates are split. At most ``[ocp] refinements``
+  restarted: the band elastic, the pressures widened (:func:`_refined`). Where no interval's
+  own error stands out, the intervals where the replay deviates are split. At most ``[ocp] refinements``
   rounds (default 2; 0 turns refinement off), each refining the previous round's grid. Where
   that does not verify, as many rounds again from the coarse optimum, splitting where the
   replay deviates (:func:`refined_grid`) into pieces with controls of their own (the freedom
