@@ -27,10 +27,10 @@ wrong on problems nobody tuned, and each has its remedy here:
   monotone barrier from a small mu; a cold start when that does not converge), and a refined
   solve that IPOPT calls infeasible is retried on its grid as a failed first solve is
   restarted: the band elastic, the pressures widened (:func:`_refined`). Where no interval's
-  own error stands out, the intervals where the replay deviates are split. At most ``[ocp] refinements``
-  rounds (default 2; 0 turns refinement off), each refining the previous round's grid. Where
-  that does not verify, as many rounds again from the coarse optimum, splitting where the
-  replay deviates (:func:`refined_grid`) into pieces with controls of their own (the freedom
+  own error stands out, the intervals where the replay deviates are split. At most
+  ``[ocp] refinements`` rounds (default 2; 0 turns refinement off), each refining the previous
+  round's grid. Where that does not verify, as many rounds again from the coarse optimum,
+  splitting where the replay deviates (:func:`refined_grid`) into pieces with controls of their own (the freedom
   lets some optima move off the transient). The best solution (verified first, then the
   smaller deviation) is returned.
 
@@ -124,8 +124,10 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
 
 
 def _refined(coarse: Solution, finer, name: str, log: list, options) -> Solution:
-    """Solve ``coarse``'s task on the ``finer`` settings from ``coarse`` interpolated. A failure
-    is retried on the same grid as the restarts are: with a min-energy band made elastic (the
+    """Solve ``coarse``'s task on the ``finer`` settings from ``coarse`` interpolated, IPOPT
+    started near it (``start: "near"``); where that does not converge (and IPOPT did not call
+    the NLP infeasible), the same guess from a cold start. A failure is then retried on the
+    same grid as the restarts are: with a min-energy band made elastic (the
     transient the coarse grid could not resolve may not fit in the band the coarse grid let it
     cheat), then, after an NLP IPOPT calls infeasible, with the pressure bounds the problem
     leaves unset widened (the resolved transient may pump a closed unit beyond supply)."""

@@ -133,7 +133,8 @@ def test_a_refinement_started_near_the_coarse_optimum_verifies_where_a_cold_star
     # battery case 005 (seed 1: a 3-unit MVS with dynamic spools on a 38 L/min valve, steps):
     # its first solve converges but the replay deviates; from the coarse optimum interpolated
     # onto the refined grid, IPOPT's adaptive barrier (mu from 0.1) took 500 iterations to an
-    # unverified optimum when measured, the near start (NEAR_OPTIONS) 388 to a verified one
+    # unverified optimum when measured, the near start (NEAR_OPTIONS, mu from 1e-5) 146 to a
+    # verified one
     _, _, table = battery.generate(6, seed=1)[5]
     task = build_task(orv_ocp.from_dict(table))
     first = Solver(task).solve()

@@ -239,9 +239,11 @@ class MPC:
 
 def _guided(task, weight: float, horizon: float, one_sided: bool = True) -> ca.Function:
     """The task's Lagrange integrand plus the RTI's guidance (:func:`.rti.hold_spools`):
-    ``(weight / T) * sum_j ((s_j - s_hold_j(x, F_ref)) / w)^2``, a weak pull of each spool towards
+    ``(weight / T) * sum_j (m_j (s_j - s_hold_j(x, F_ref)) / w)^2``, a pull of each spool towards
     where the static inverse of the force map holds the reference (where no flow responds to
-    the spool it is the only gradient); its mean over the horizon is the RTI's term."""
+    the spool it is the only gradient); ``m_j`` is the RTI's one-sided mask
+    (:func:`.rti.one_sided_mask`, of the force here and now) or 1 (``one_sided`` false); its
+    mean over the horizon is the RTI's term."""
     model = task.model
     x, z, u, r = model.x, model.z, model.u, ca.SX.sym("r")
     per = len(model.spool.states_per_spool)

@@ -181,7 +181,7 @@ def one_sided_mask(model: BundleModel, force_short, spool_short, force_scale: fl
 
 
 def _step(z):
-    """A smooth unit step of z: 0 below -1, 1 above 1."""
+    """A smooth unit step of z: 0.5 at 0, within 0.02 of 0 below -1 and of 1 above 1."""
     return 0.5 * (1 + ca.tanh(2 * z))
 
 
