@@ -106,6 +106,16 @@ class ValveSpec:
             return self.sonic_conductance / self.port_width
         return flow_coefficient(self.rated_flow, self.rated_pressure_drop, self.port_width)
 
+    def widened(self, factor: float) -> dict[str, float]:
+        """Overrides that make the valve's numerical stand-ins ``factor`` times wider: the
+        ``tanh(s' / v_h)`` for the dynamic spool's hysteresis ``sign(s')`` (v_h
+        ``hysteresis_velocity`` [m/s]). Empty where the valve has none (no hysteresis, an ideal
+        spool), or for ``factor`` 1. The solve strategy's first solve may use them
+        (``[ocp] continuation``); the replay never does."""
+        if factor == 1.0 or self.spool != "dynamic" or self.hysteresis == 0.0:
+            return {}
+        return {"hysteresis_velocity": factor * self.hysteresis_velocity}
+
 
 @dataclass(frozen=True)
 class LoadSpec:

@@ -72,8 +72,13 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
     """Solve ``task``; restart and refine as the module docstring says. ``solver``: one already
     built for ``task`` (it is reused for the first attempt)."""
     solver = solver or Solver(task, options=options)
-    sol = solver.solve(warm_start=warm_start, guess=guess)
-    log = [_entry("first", sol)]
+    log = []
+    sol = None
+    if warm_start is None and guess is None:
+        sol = _continued(task, solver, log, options)
+    if sol is None:
+        sol = solver.solve(warm_start=warm_start, guess=guess)
+        log.append(_entry("first", sol))
     if sol.stats["return_status"] not in SUCCESS and warm_start is None and guess is None:
         infeasible = sol.stats["return_status"] == "Infeasible_Problem_Detected"
         for name, other, rebuild, after_infeasible in _restarts(task):
@@ -121,6 +126,25 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
     if lower:
         sol.warnings.append(lower)
     return sol
+
+
+def _continued(task: Task, solver: Solver, log: list, options) -> Solution | None:
+    """The first solve by continuation, where the task asks for it (``[ocp] continuation`` >
+    1) and the valve has a numerical stand-in to widen (:meth:`~orv_ocp.problem.ValveSpec.
+    widened`): the NLP with the stand-ins ``continuation`` times wider from the feedforward,
+    then the problem's own NLP near that optimum. None (the first solve is then the plain one,
+    from the feedforward) where it does not apply, or where either step does not converge."""
+    factor = task.settings.continuation
+    if task.settings.widen != 1.0 or not task.problem.valve.widened(factor):
+        return None
+    wide_task = build_task(task.problem, dataclasses.replace(task.settings, widen=factor))
+    wide = Solver(wide_task, options=options).solve(verify=False)
+    log.append(_entry(f"continuation: stand-ins x{factor:g}", wide))
+    if wide.stats["return_status"] not in SUCCESS:
+        return None
+    sol = solver.solve(guess=wide.primal, near=True)
+    log.append(_entry("first, from the continuation", sol))
+    return sol if sol.stats["return_status"] in SUCCESS else None
 
 
 def _refined(coarse: Solution, finer, name: str, log: list, options) -> Solution:

@@ -36,6 +36,10 @@ OBJECTIVES = ("force-tracking", "min-energy")
 #: wherever it can hold once rho exceeds the band's multipliers; the strategy raises it where a
 #: solution still misses the band.
 BAND_PENALTY = 1e4
+#: The solve strategy's first solve widens the valve's numerical stand-ins (the spool
+#: hysteresis's tanh) this many times, then solves the problem's own NLP near that optimum
+#: (benchmarks/README.md, "Continuation on the hysteresis smoothing").
+CONTINUATION = 10.0
 #: A slack above this (in force scales) means the band did not hold.
 BAND_SLACK_LIMIT = 1e-5
 
@@ -73,6 +77,13 @@ class OCPSettings:
     band_penalty: float = 0.0
     #: set by mesh refinement, not by a problem file: interval k keeps interval k-1's control
     control_hold: tuple[bool, ...] | None = None
+    #: the solve strategy's first solve: the valve's numerical stand-ins (the spool
+    #: hysteresis's tanh) this many times wider (:meth:`~orv_ocp.problem.ValveSpec.widened`),
+    #: then the problem's own from that optimum; 1 turns it off
+    continuation: float = CONTINUATION
+    #: set by the solve strategy, not by a problem file: this NLP's stand-ins are this many
+    #: times wider than the problem's (1: the problem's own)
+    widen: float = 1.0
 
 
 #: Every key an ``[ocp]`` table may hold.
@@ -141,6 +152,8 @@ def parse_settings(problem: Problem, table: dict | None = None) -> OCPSettings:
         compile=sec.boolean("compile", True),
         solver=dict(solver),
         refinements=sec.integer("refinements", 2, minimum=0, maximum=6),
+        continuation=sec.quantity("continuation", "dimensionless", CONTINUATION,
+                                  rule=lambda f: 1.0 <= f <= 1e4, rule_text="between 1 and 1e4"),
     )
     sec.done()
     return settings
@@ -191,11 +204,11 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
     keys crossflow_gate, crossflow_width, opening_smoothing), and its replay then tells
     whether the optimum holds without it."""
     s = settings or parse_settings(problem)
-    if problem.smoothing_free:
-        model = problem.model()
-    else:
-        model = problem.model(crossflow_gate=s.crossflow_gate, crossflow_width=s.crossflow_width,
-                              opening_smoothing=s.opening_smoothing)
+    overrides = problem.valve.widened(s.widen)
+    if not problem.smoothing_free:
+        overrides.update(crossflow_gate=s.crossflow_gate, crossflow_width=s.crossflow_width,
+                         opening_smoothing=s.opening_smoothing)
+    model = problem.model(**overrides)
     check_reach(model, s.reference, s.horizon)
     flow = flow_warning(model, s.reference, s.horizon)
     x, z, u, r = model.x, model.z, model.u, ca.SX.sym("r")

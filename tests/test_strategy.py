@@ -282,3 +282,43 @@ def test_a_missed_band_the_replay_does_not_confirm_says_so():
     assert not sol.verification["passed"]
     assert sol.status.endswith("the miss is the collocation's")
     assert f"deviates from that trajectory by {sol.verification['max_deviation']:.3g}" in sol.status
+
+
+def _dynamic_spool_task(**ocp):
+    base = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")
+    raw = copy.deepcopy(base.raw)
+    raw["valve"].update(spool="dynamic")           # the preset's 200 Hz spool, 0.06 mm hysteresis
+    raw["ocp"].update(horizon="0.6 s", intervals=30, refinements=0, **ocp)
+    return build_task(orv_ocp.from_dict(raw, source=base.source))
+
+
+def test_the_stand_ins_widen_only_where_the_valve_has_them():
+    task = _dynamic_spool_task()
+    v = task.problem.valve
+    assert v.widened(10.0) == {"hysteresis_velocity": 10.0 * v.hysteresis_velocity}
+    assert v.widened(1.0) == {}
+    assert dataclasses.replace(v, hysteresis=0.0).widened(10.0) == {}
+    assert dataclasses.replace(v, spool="ideal").widened(10.0) == {}
+    wide = build_task(task.problem, dataclasses.replace(task.settings, widen=10.0))
+    assert wide.model.spool.hysteresis_velocity == pytest.approx(10 * task.model.spool.hysteresis_velocity)
+    assert task.model.spool.hysteresis_velocity == v.hysteresis_velocity
+
+
+def test_the_first_solve_continues_from_wider_stand_ins_to_the_problems_own():
+    task = _dynamic_spool_task()
+    sol = solve_verified(task)
+    names = [a["attempt"] for a in sol.stats["strategy"]["attempts"]]
+    assert names[:2] == ["continuation: stand-ins x10", "first, from the continuation"]
+    # the returned optimum is the problem's own NLP's (and the replay's the problem's own model)
+    assert sol.task.settings.widen == 1.0
+    assert sol.task.model.spool.hysteresis_velocity == task.problem.valve.hysteresis_velocity
+    assert sol.stats["start"] == "near" and sol.stats["return_status"] in SUCCESS
+    off = solve_verified(_dynamic_spool_task(continuation=1))
+    assert [a["attempt"] for a in off.stats["strategy"]["attempts"]] == ["first"]
+    # both are optima of the same NLP: where both converge, neither is far worse
+    assert sol.objective <= 1.5 * off.objective
+
+
+def test_continuation_is_refused_below_one():
+    with pytest.raises(orv_ocp.ProblemError, match=r"\[ocp\] continuation must be between 1 and 1e4"):
+        _dynamic_spool_task(continuation=0.5)
