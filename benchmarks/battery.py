@@ -2,6 +2,7 @@
 
     python benchmarks/battery.py [--cases N] [--seed S] [--out DIR] [--json OUT] [--workers K]
                                  [--timeout SECONDS] [--resume] [--ipopt KEY=VALUE ...]
+                                 [--ocp KEY=VALUE ...] [--draw FACTOR=VALUE ...]
 
 A seeded generator draws force-tracking and min-energy problems: ORV or MVS, 1 to 6 units, an
 isometric or a mass-spring load (the free load has no force, so neither objective means
@@ -18,7 +19,9 @@ the feedforward guess, IPOPT, the replay), each in a child process with a time l
 (case, the draws, IPOPT's status, whether the replay verified it, force_rms, iterations, the
 whole solve time from loading the file to the verified solution, warnings) is appended to
 ``DIR/battery.jsonl`` as soon as it is known (flushed, fsynced); ``--resume`` skips the cases
-already there. The summary: solve % (IPOPT converged), verify % (converged and verified),
+already there. ``--ipopt`` and ``--ocp`` write an option into every case (to measure a setting
+across the battery, not on one problem); ``--draw spool=dynamic`` keeps only the cases of that
+draw (the others' numbers stay those of the full battery). The summary: solve % (IPOPT converged), verify % (converged and verified),
 median time, and the same by each draw.
 """
 
@@ -327,6 +330,20 @@ def _fmt(value) -> str:
     return "-" if value is None else f"{value:.3g}"
 
 
+def _pairs(ap, flag: str, items: list[str]) -> dict:
+    """KEY=VALUE items as a dict, numbers as numbers."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            ap.error(f"{flag} must be KEY=VALUE (got {item!r})")
+        try:
+            out[key] = int(value) if value.lstrip("-").isdigit() else float(value)
+        except ValueError:
+            out[key] = value
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", type=int, default=40, help="number of cases (40)")
@@ -340,6 +357,10 @@ def main(argv=None) -> int:
     ap.add_argument("--ipopt", action="append", default=[], metavar="KEY=VALUE",
                     help="an IPOPT option written into every case's [ocp.solver] (repeatable): "
                          "to measure options across the battery, not on one problem")
+    ap.add_argument("--ocp", action="append", default=[], metavar="KEY=VALUE",
+                    help="an [ocp] key written into every case (repeatable), e.g. continuation=1")
+    ap.add_argument("--draw", action="append", default=[], metavar="FACTOR=VALUE",
+                    help=f"keep only the cases with this draw (repeatable; factors: {', '.join(FACTORS)})")
     args = ap.parse_args(argv)
     if args.cases < 1:
         ap.error(f"--cases must be at least 1 (got {args.cases})")
@@ -347,18 +368,17 @@ def main(argv=None) -> int:
         ap.error(f"--workers must be at least 1 (got {args.workers})")
 
     cases = generate(args.cases, args.seed)
-    options = {}
-    for item in args.ipopt:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            ap.error(f"--ipopt must be KEY=VALUE (got {item!r})")
-        try:
-            options[key] = int(value) if value.lstrip("-").isdigit() else float(value)
-        except ValueError:
-            options[key] = value
+    options = _pairs(ap, "--ipopt", args.ipopt)
+    ocp = _pairs(ap, "--ocp", args.ocp)
+    draws = _pairs(ap, "--draw", args.draw)
+    unknown = sorted(set(draws) - set(FACTORS))
+    if unknown:
+        ap.error(f"--draw factor must be one of {', '.join(FACTORS)} (got {unknown[0]!r})")
+    cases = [c for c in cases if all(str(c[1][k]) == str(v) for k, v in draws.items())]
     for _, _, table in cases:
         if options:
             table["ocp"].setdefault("solver", {}).update(options)
+        table["ocp"].update(ocp)
     paths = write_problems(cases, args.out / "problems", args.seed)
     log = args.out / "battery.jsonl"
     done = {(r["seed"], r["case"]) for r in read_rows(log)} if args.resume else set()
