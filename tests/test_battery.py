@@ -67,8 +67,13 @@ def test_an_infeasible_first_solve_under_the_default_pressure_bound_is_restarted
     # supply; under the default bound (2 % above supply) IPOPT reports the NLP infeasible
     d = battery.draw(1, 9)
     sol = orv_ocp.solve(orv_ocp.from_dict(battery.problem_table(9, d)))
-    names = [a["attempt"] for a in sol.stats["strategy"]["attempts"]]
-    assert names[0] == "first" and names[1].startswith("restart: pressures from")
+    attempts = sol.stats["strategy"]["attempts"]
+    names = [a["attempt"] for a in attempts]
+    # (its dynamic spool's hysteresis: the continuation's widened NLP is infeasible too, so
+    # the plain first solve runs, and then the restart)
+    assert names[0] == "continuation: stand-ins x10"
+    assert attempts[0]["status"].startswith("Infeasible_Problem_Detected")
+    assert names[1] == "first" and names[2].startswith("restart: pressures from")
     assert sol.success
     m = sol.task.model
     rows = [i for i, v in enumerate(m.states) if v.dimension == "pressure"]
