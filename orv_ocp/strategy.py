@@ -138,7 +138,9 @@ def _continued(task: Task, solver: Solver, log: list, options) -> Solution | Non
     if task.settings.widen != 1.0 or not task.problem.valve.widened(factor):
         return None
     wide_task = build_task(task.problem, dataclasses.replace(task.settings, widen=factor))
-    wide = Solver(wide_task, options=options).solve(verify=False)
+    # uncompiled: as fast as compiled on these first solves (its functions are a small share of
+    # the time), without the compile (0.1 to 0.35 s for each of 7 battery cases)
+    wide = Solver(wide_task, options=options, compiler=False).solve(verify=False)
     log.append(_entry(f"continuation: stand-ins x{factor:g}", wide))
     if wide.stats["return_status"] not in SUCCESS:
         return None
