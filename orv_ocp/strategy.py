@@ -1,6 +1,10 @@
 """The solve strategy: what orv-ocp does when a first solve is not a verified optimum.
 
-A solution counts only when it holds on the problem's own model (MODEL.md 6). Three things go
+A solution counts only when it holds on the problem's own model (MODEL.md 6). Where the valve
+has a numerical stand-in (a dynamic spool's hysteresis ``tanh``), the first solve is a
+continuation: the NLP with the stand-in ``[ocp] continuation`` times wider, then the problem's
+own from that optimum (:func:`_continued`); a force-tracking task whose continued optimum stays
+unverified runs the plain strategy too, and the better result is returned. Then three things go
 wrong on problems nobody tuned, and each has its remedy here:
 
 * IPOPT fails (restoration failure, iteration limit, infeasibility) from the feedforward
@@ -74,8 +78,10 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
     solver = solver or Solver(task, options=options)
     log = []
     sol = None
+    continued = False
     if warm_start is None and guess is None:
         sol = _continued(task, solver, log, options)
+        continued = sol is not None
     if sol is None:
         sol = solver.solve(warm_start=warm_start, guess=guess)
         log.append(_entry("first", sol))
@@ -119,6 +125,19 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
             latest = _refined(latest, finer, name, log, options)
             if _rank(latest) <= _rank(sol):
                 sol = latest
+    if continued and not sol.success and task.ocp.path is None \
+            and sol.stats["return_status"] in SUCCESS:
+        # the continued optimum converged but no refinement verified it: the plain first solve
+        # may land in another basin whose transients the grid resolves (a force-tracking task's
+        # safety net; a min-energy band that cannot hold would only pay twice)
+        plain = dataclasses.replace(task, settings=dataclasses.replace(task.settings,
+                                                                       continuation=1.0))
+        other = solve_verified(plain, options=options, solver=solver)
+        log += [{**a, "attempt": f"without the continuation: {a['attempt']}"}
+                for a in other.stats["strategy"]["attempts"]]
+        if _rank(other) < _rank(sol):        # (its warnings are its own strategy's already)
+            other.stats["strategy"] = {"attempts": log, "intervals": other.nlp.layout.intervals}
+            return other
     sol.stats["strategy"] = {"attempts": log, "intervals": sol.nlp.layout.intervals}
     if _pressures(sol.task.settings) != _pressures(task.settings):
         sol.warnings += [w for w in [_beyond_bounds(sol, sol.task.settings)] if w]

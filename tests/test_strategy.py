@@ -322,3 +322,17 @@ def test_the_first_solve_continues_from_wider_stand_ins_to_the_problems_own():
 def test_continuation_is_refused_below_one():
     with pytest.raises(orv_ocp.ProblemError, match=r"\[ocp\] continuation must be between 1 and 1e4"):
         _dynamic_spool_task(continuation=0.5)
+
+
+def test_an_unverified_continued_optimum_falls_back_to_the_plain_first_solve():
+    # no refinement rounds: the continued first optimum of this short dynamic-spool task stays
+    # unverified (its spool's step transients), so the plain path runs too, and the better of
+    # the two is returned
+    task = _dynamic_spool_task()
+    sol = solve_verified(task)
+    names = [a["attempt"] for a in sol.stats["strategy"]["attempts"]]
+    assert names == ["continuation: stand-ins x10", "first, from the continuation",
+                     "without the continuation: first"]
+    continued, plain = sol.stats["strategy"]["attempts"][1], sol.stats["strategy"]["attempts"][2]
+    assert not continued["verified"] and not plain["verified"]
+    assert sol.objective in (continued["objective"], plain["objective"])
