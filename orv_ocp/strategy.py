@@ -160,7 +160,8 @@ def _continued(task: Task, solver: Solver, log: list, options) -> Solution | Non
     # uncompiled: as fast as compiled on these first solves (its functions are a small share of
     # the time), without the compile (0.1 to 0.35 s for each of 7 battery cases)
     wide = Solver(wide_task, options=options, compiler=False).solve(verify=False)
-    log.append(_entry(f"continuation: stand-ins x{factor:g}", wide))
+    # (not replayed: it is no optimum of the problem's own model, and never returned)
+    log.append({**_entry(f"continuation: stand-ins x{factor:g}", wide), "verified": False})
     if wide.stats["return_status"] not in SUCCESS:
         return None
     sol = solver.solve(guess=wide.primal, near=True)

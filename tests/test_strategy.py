@@ -309,6 +309,7 @@ def test_the_first_solve_continues_from_wider_stand_ins_to_the_problems_own():
     sol = solve_verified(task)
     names = [a["attempt"] for a in sol.stats["strategy"]["attempts"]]
     assert names[:2] == ["continuation: stand-ins x10", "first, from the continuation"]
+    assert not sol.stats["strategy"]["attempts"][0]["verified"]     # never replayed
     # the returned optimum is the problem's own NLP's (and the replay's the problem's own model)
     assert sol.task.settings.widen == 1.0
     assert sol.task.model.spool.hysteresis_velocity == task.problem.valve.hysteresis_velocity
