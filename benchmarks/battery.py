@@ -22,7 +22,9 @@ whole solve time from loading the file to the verified solution, warnings) is ap
 already there. ``--ipopt`` and ``--ocp`` write an option into every case (to measure a setting
 across the battery, not on one problem); ``--draw spool=dynamic`` keeps only the cases of that
 draw (the others' numbers stay those of the full battery). The summary: solve % (IPOPT converged), verify % (converged and verified),
-median time, and the same by each draw.
+median time, and the same by each draw. The JSON says where the compile cache was and whether it
+was empty at the start (``ORV_OCP_CACHE`` sets it): from an empty cache, every case's time
+includes compiling its NLP, which is most of a quick case's.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import orv_ocp  # noqa: E402
+from orv_ocp.compiled import cache_dir  # noqa: E402
 from orv_ocp.errors import ProblemError  # noqa: E402
 from orv_ocp.results import write_atomic, write_json  # noqa: E402
 from orv_ocp.solve import SUCCESS  # noqa: E402
@@ -367,6 +370,9 @@ def main(argv=None) -> int:
     if args.workers < 1:
         ap.error(f"--workers must be at least 1 (got {args.workers})")
 
+    cache = cache_dir()     # what the times include: compiling, unless the cache holds it
+    cache_state = {"compile_cache": str(cache),
+                   "compile_cache_empty_at_start": not (cache.exists() and any(cache.iterdir()))}
     cases = generate(args.cases, args.seed)
     options = _pairs(ap, "--ipopt", args.ipopt)
     ocp = _pairs(ap, "--ocp", args.ocp)
@@ -404,7 +410,8 @@ def main(argv=None) -> int:
     text = markdown(rows)
     print(text, end="")
     if args.json:
-        write_json(args.json, {"seed": args.seed, "cases": args.cases, "summary": summary(rows),
+        write_json(args.json, {"seed": args.seed, "cases": args.cases, **cache_state,
+                               "summary": summary(rows),
                                "by_draw": by_factor(rows), "rows": rows})
     return 0
 
