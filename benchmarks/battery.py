@@ -21,10 +21,10 @@ whole solve time from loading the file to the verified solution, warnings) is ap
 ``DIR/battery.jsonl`` as soon as it is known (flushed, fsynced); ``--resume`` skips the cases
 already there. ``--ipopt`` and ``--ocp`` write an option into every case (to measure a setting
 across the battery, not on one problem); ``--draw spool=dynamic`` keeps only the cases of that
-draw (the others' numbers stay those of the full battery). The summary: solve % (IPOPT converged), verify % (converged and verified),
-median time, and the same by each draw. The JSON says where the compile cache was and whether it
-was empty at the start (``ORV_OCP_CACHE`` sets it): from an empty cache, every case's time
-includes compiling its NLP, which is most of a quick case's.
+draw (each the same case as in the full battery). The summary: solve % (IPOPT converged),
+verify % (converged and verified), median time, and the same by each draw. The JSON says where
+the compile cache was and whether it was empty at the start (``ORV_OCP_CACHE`` sets it): from an
+empty cache, every case's time includes compiling its NLP, which is most of a quick case's.
 """
 
 from __future__ import annotations

@@ -34,8 +34,8 @@ wrong on problems nobody tuned, and each has its remedy here:
   own error stands out, the intervals where the replay deviates are split. At most
   ``[ocp] refinements`` rounds (default 2; 0 turns refinement off), each refining the previous
   round's grid. Where that does not verify, as many rounds again from the coarse optimum,
-  splitting where the replay deviates (:func:`refined_grid`) into pieces with controls of their own (the freedom
-  lets some optima move off the transient). The best solution (verified first, then the
+  splitting where the replay deviates (:func:`refined_grid`) into pieces with controls of their
+  own (the freedom lets some optima move off the transient). The best solution (verified first, then the
   smaller deviation) is returned.
 
 Every returned solution says how it was found (``strategy`` in its stats): the rounds, the

@@ -16,6 +16,7 @@ from orv_ocp.simulate import interval_errors, replay
 from orv_ocp.strategy import (GRADED, LOCAL_FRACTION, SPLIT, interpolated_guess, refined_grid,
                               refinement, solve_verified)
 from orv_ocp.tasks import build_task
+from orv_ocp import strategy
 from conftest import PROBLEMS, ROOT
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -313,7 +314,11 @@ def test_the_first_solve_continues_from_wider_stand_ins_to_the_problems_own():
     # the returned optimum is the problem's own NLP's (and the replay's the problem's own model)
     assert sol.task.settings.widen == 1.0
     assert sol.task.model.spool.hysteresis_velocity == task.problem.valve.hysteresis_velocity
-    assert sol.stats["start"] == "near" and sol.stats["return_status"] in SUCCESS
+    assert sol.stats["return_status"] in SUCCESS
+    # the second step starts IPOPT near the widened optimum
+    log = []
+    continued = strategy._continued(task, Solver(task), log, None)
+    assert continued.stats["start"] == "near" and [a["attempt"] for a in log] == names[:2]
     off = solve_verified(_dynamic_spool_task(continuation=1))
     assert [a["attempt"] for a in off.stats["strategy"]["attempts"]] == ["first"]
     # both are optima of the same NLP: where both converge, neither is far worse
