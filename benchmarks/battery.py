@@ -13,18 +13,19 @@ valve, rated 1, 4 or 38 L/min at 70 bar, supply 0.6 or 1 MPa; everything else at
 3, IPOPT's default options). Nothing is tuned per case. Case i depends only on (seed, i), so
 ``--cases 10`` runs the first ten cases of ``--cases 40``.
 
-Each problem is written as a problem file, ``DIR/problems/<case>.toml`` (``orv-ocp solve`` reruns
-it), then solved by orv-ocp's library exactly as ``orv-ocp solve`` does (``load`` and ``solve``:
-the feedforward guess, IPOPT, the replay), each in a child process with a time limit. Each row
-(case, the draws, IPOPT's status, whether the replay verified it, force_rms, iterations, the
-whole solve time from loading the file to the verified solution, warnings) is appended to
-``DIR/battery.jsonl`` as soon as it is known (flushed, fsynced); ``--resume`` skips the cases
-already there. ``--ipopt`` and ``--ocp`` write an option into every case (to measure a setting
-across the battery, not on one problem); ``--draw spool=dynamic`` keeps only the cases of that
-draw (each the same case as in the full battery). The summary: solve % (IPOPT converged),
-verify % (converged and verified), median time, and the same by each draw. The JSON says where
-the compile cache was and whether it was empty at the start (``ORV_OCP_CACHE`` sets it): from an
-empty cache, every case's time includes compiling its NLP, which is most of a quick case's.
+Each problem is written as a problem file, ``DIR/problems/<case>.toml`` (``orv-ocp solve``
+reruns it), then solved by orv-ocp's library exactly as ``orv-ocp solve`` does (``load`` and
+``solve``: the feedforward guess, IPOPT, the replay), each in a child process with a time limit.
+Each row (case, the draws, IPOPT's status, whether the replay verified it, force_rms, iterations
+(the returned solve's, and all attempts' together), the whole solve time from loading the file
+to the verified solution, warnings) is appended to ``DIR/battery.jsonl`` as soon as it is known
+(flushed, fsynced); ``--resume`` skips the cases already there. ``--ipopt`` and ``--ocp`` write
+an option into every case (to measure a setting across the battery, not on one problem);
+``--draw spool=dynamic`` keeps only the cases of that draw (each the same case as in the full
+battery). The summary: solve % (IPOPT converged), verify % (converged and verified), median
+time, and the same by each draw. The JSON says where the compile cache was and whether it was
+empty at the start (``ORV_OCP_CACHE`` sets it): from an empty cache, every case's time includes
+compiling its NLP, which is most of a quick case's.
 """
 
 from __future__ import annotations
@@ -198,10 +199,15 @@ def solve_file(path: str, result_path: str | None = None) -> dict:
     if result_path:
         write_json(result_path, sol.to_json())
     v, st = sol.verification, sol.stats
+    attempts = st.get("strategy", {}).get("attempts", [])
     return {"status": st["return_status"], "converged": st["return_status"] in SUCCESS,
             "verified": bool(sol.success), "result_status": sol.status,
             "force_rms": v.get("force_rms"), "max_deviation": v.get("max_deviation"),
+            # the returned solve's IPOPT iterations and time, and the whole strategy's (every
+            # attempt: continuation, restarts, refinements, raised penalties)
             "iterations": st["iterations"], "solve_time_s": elapsed, "ipopt_time_s": st["time_s"],
+            "attempts": len(attempts),
+            "iterations_all": sum(a["iterations"] for a in attempts) or st["iterations"],
             "tracking_rmse_N": sol.tracking_rmse,
             "metering_fraction": sol.sizing.metering_fraction if sol.sizing else None,
             "warnings": list(sol.warnings)}
@@ -312,11 +318,11 @@ def markdown(rows: list[dict]) -> str:
                          f"{g['verify_pct']:.0f} % | {g['median_time_s']:.3g} |")
     failed = [r for r in rows if not r["verified"]]
     if failed:
-        lines += ["", "| case | status | force_rms | max deviation | iterations | time [s] |",
+        lines += ["", "| case | status | force_rms | max deviation | iterations (all attempts) | time [s] |",
                   "|---|---|---|---|---|---|"]
         for r in failed:
             lines.append(f"| {r['case']} | {_short(r)} | {_fmt(r.get('force_rms'))} | "
-                         f"{_fmt(r.get('max_deviation'))} | {r.get('iterations', '-')} | "
+                         f"{_fmt(r.get('max_deviation'))} | {r.get('iterations_all', r.get('iterations', '-'))} | "
                          f"{_fmt(r.get('solve_time_s'))} |")
     return "\n".join(lines) + "\n"
 
@@ -403,7 +409,8 @@ def main(argv=None) -> int:
         for future in as_completed([pool.submit(run, c) for c in todo]):
             row = future.result()
             _append(log, row)
-            print(f"{row['case']}: {_short(row)}, {row.get('iterations', '-')} iterations, "
+            print(f"{row['case']}: {_short(row)}, {row.get('iterations_all', '-')} iterations in "
+                  f"{row.get('attempts', '-')} attempts, "
                   f"{_fmt(row.get('solve_time_s'))} s", flush=True)
     ids = {cid for cid, _, _ in cases}
     rows = [r for r in read_rows(log) if r["seed"] == args.seed and r["case"] in ids]
