@@ -165,7 +165,9 @@ class Solver:
         start = time.perf_counter()
         self.nlp = task.method().transcribe(task.ocp)
         self._chosen = {**task.settings.solver, **(options or {})}     # the user's win
-        self.options = {**IPOPT_DEFAULTS, **self._chosen}
+        # the objective measured against its size ([ocp] objective_scale)
+        self.options = {**IPOPT_DEFAULTS,
+                        "obj_scaling_factor": 1.0 / task.settings.objective_scale, **self._chosen}
         auto = compiler is None
         self.compile_note = ""
         if auto:

@@ -84,6 +84,13 @@ class OCPSettings:
     #: set by the solve strategy, not by a problem file: this NLP's stand-ins are this many
     #: times wider than the problem's (1: the problem's own)
     widen: float = 1.0
+    #: the objective's size, which IPOPT measures it against: it sees J / objective_scale, and
+    #: its absolute tolerances (tol 1e-6, acceptable_tol 1e-4) apply to that. 1: unscaled.
+    #: A force-tracking optimum costs 1e-8 to 1e-3, below those tolerances; 1e-6 (the cost of
+    #: an rms error of 0.1 % of the force scale) reached lower objectives on 12 of the
+    #: battery's 23 tracking cases, by up to 280x, and higher ones on 6, at the same median
+    #: time: not the default (benchmarks/README.md, "Objective scale")
+    objective_scale: float = 1.0
 
 
 #: Every key an ``[ocp]`` table may hold.
@@ -154,6 +161,7 @@ def parse_settings(problem: Problem, table: dict | None = None) -> OCPSettings:
         refinements=sec.integer("refinements", 2, minimum=0, maximum=6),
         continuation=sec.quantity("continuation", "dimensionless", CONTINUATION,
                                   rule=lambda f: 1.0 <= f <= 1e4, rule_text="between 1 and 1e4"),
+        objective_scale=sec.positive("objective_scale", "dimensionless", 1.0),
     )
     sec.done()
     return settings

@@ -13,10 +13,13 @@ import pytest
 import orv_ocp
 from orv_ocp.physics.energy import balance_residual
 from orv_ocp.reference import Sine
-from orv_ocp.solve import Solver
+from orv_ocp.solve import SUCCESS, Solver
 from orv_ocp.tasks import build_task, parse_settings
 
 from conftest import PROBLEMS, ROOT
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import battery  # noqa: E402
 
 PEAK = 240.0    # N, the sine's peak in the shipped tracking problems
 
@@ -101,6 +104,46 @@ def test_warm_start_from_the_optimum_takes_few_iterations():
     settings = dataclasses.replace(parse_settings(problem), reference=Sine(140.0, 95.0, 0.75))
     near = Solver(build_task(problem, settings)).solve(warm_start=first.warm_start())
     assert near.success and near.stats["iterations"] < first.stats["iterations"]
+
+
+def test_the_objective_scale_is_what_ipopt_measures_the_objective_against():
+    problem = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")
+    task = build_task(problem)
+    assert task.settings.objective_scale == 1.0
+    assert Solver(task).options["obj_scaling_factor"] == 1.0      # unscaled by default
+    raw = tomllib.loads((PROBLEMS / "orv_force_tracking.toml").read_text())
+    raw["ocp"]["objective_scale"] = 1e-6
+    source = PROBLEMS / "orv_force_tracking.toml"
+    scaled = build_task(orv_ocp.from_dict(raw, source=source))
+    solver = Solver(scaled)
+    assert solver.options["obj_scaling_factor"] == pytest.approx(1e6)
+    sol = solver.solve()
+    assert sol.success and sol.stats["options"]["obj_scaling_factor"] == pytest.approx(1e6)
+    # refinements are built from the solution's settings: they keep it
+    assert sol.task.settings.objective_scale == 1e-6
+    assert sol.to_json()["parameters"]["ocp"]["objective_scale"] == 1e-6
+    # a user's IPOPT option wins
+    assert Solver(scaled, options={"obj_scaling_factor": 3.0}).options["obj_scaling_factor"] == 3.0
+    raw["ocp"]["objective_scale"] = -1.0
+    with pytest.raises(orv_ocp.ProblemError, match=r"\[ocp\] objective_scale must be positive"):
+        orv_ocp.from_dict(raw, source=source)
+
+
+@pytest.mark.slow
+def test_unscaled_ipopt_stops_far_above_the_tracking_optimum():
+    # battery case 027 (seed 1: a 6-unit MVS, ideal spools, a sine on a 1 L/min valve): its
+    # tracking cost is far below IPOPT's tolerances unscaled, and IPOPT stops at an
+    # acceptable level (787 iterations when measured) 90 times above the optimum the NLP
+    # scaled by objective_scale = 1e-6 converges to (416), which verifies where the unscaled
+    # stop did not
+    _, _, table = battery.generate(28, seed=1)[27]
+    assert (table["system"], table["units"], table["valve"]["spool"]) == ("mvs", 6, "ideal")
+    table["ocp"]["objective_scale"] = 1e-6
+    task = build_task(orv_ocp.from_dict(table))
+    scaled = Solver(task).solve()
+    unscaled = Solver(task, options={"obj_scaling_factor": 1.0}).solve()
+    assert scaled.stats["return_status"] == "Solve_Succeeded" and scaled.success
+    assert scaled.objective < 0.05 * unscaled.objective
 
 
 @pytest.mark.slow
