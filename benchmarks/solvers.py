@@ -35,7 +35,8 @@ from orv_ocp.tasks import build_task  # noqa: E402
 SHIPPED = ("orv_force_tracking", "mvs_force_tracking", "orv_min_energy", "compare_default")
 #: IPOPT's own defaults for every option orv-ocp sets (print level aside).
 PLAIN = {"tol": 1e-8, "acceptable_tol": 1e-6, "acceptable_iter": 15, "max_iter": 3000,
-         "mu_strategy": "monotone", "bound_push": 1e-2, "bound_frac": 1e-2}
+         "mu_strategy": "monotone", "bound_push": 1e-2, "bound_frac": 1e-2,
+         "obj_scaling_factor": 1.0}
 
 
 def four_unit_orv() -> orv_ocp.Problem:
