@@ -143,16 +143,13 @@ def rest_state(model: BundleModel, state: StaticState) -> np.ndarray:
                               contraction=model.rest_contraction(state.pressure))
 
 
-def flow_demand(model: BundleModel, reference: Reference, horizon: float) -> tuple[float, float]:
-    """The largest flow (the orifices' own: m^3/s for a liquid, kg/s for air) the valve's
-    supply side must deliver to follow ``reference``
-    quasi-statically, and when [s]: along the static states holding F_ref(t), the rate of the
-    fluid volume in the pressurised units, (V_k + V_dead)(1 + beta (P_k - P_T)) (their
-    displacement and the fluid's compression; a unit at tank pressure fills from the tank).
-    A load's inertia can delay the displacement a little, not avoid it."""
+def _static_path(model: BundleModel, reference: Reference, horizon: float):
+    """Along the static states holding F_ref(t): the times [s], each unit's pressure [Pa], the
+    rate of its fluid volume (V_k + V_dead)(1 + beta (P_k - P_T)) [m^3/s] (its displacement and
+    the fluid's compression), and the orifice flow per unit of that rate (the orifices' own:
+    1 for a liquid, kg/m^3 for air)."""
     t = fine_times(reference, horizon, samples=2001)
     force = np.asarray(reference(t), float)
-    pt = model.tank_pressure
     n = model.units
     volume, pressure = np.zeros((n, len(t))), np.zeros((n, len(t)))
     for i, f in enumerate(force):
@@ -161,14 +158,39 @@ def flow_demand(model: BundleModel, reference: Reference, horizon: float) -> tup
         for k, fam in enumerate(model.fams):
             volume[k, i] = float(fam.volume(st.contraction / fam.length)) + fam.dead_volume
     capacitance = np.array(model.fluid.capacitance(volume, pressure), float)
-    # each unit's displacement and compression rates; only pressurised units draw on supply
     rate = np.gradient(volume, t, axis=1) + capacitance * np.gradient(pressure, t, axis=1)
-    fed = pressure > pt + 1e-6 * (model.supply_pressure - pt)
     # in the orifices' own flow (volume for a liquid, mass for air: V-rate = volume_flow(G, p))
     per_flow = np.array(model.fluid.volume_flow(1.0, pressure), float)
+    return t, pressure, rate, per_flow
+
+
+def flow_demand(model: BundleModel, reference: Reference, horizon: float) -> tuple[float, float]:
+    """The largest flow (the orifices' own: m^3/s for a liquid, kg/s for air) the valve's
+    supply side must deliver to follow ``reference`` quasi-statically, and when [s]: the sum
+    of the pressurised units' volume rates along the static path (:func:`_static_path`; a
+    unit at tank pressure fills from the tank). A load's inertia can delay the displacement a
+    little, not avoid it."""
+    t, pressure, rate, per_flow = _static_path(model, reference, horizon)
+    fed = pressure > model.tank_pressure + 1e-6 * (model.supply_pressure - model.tank_pressure)
     demand = np.where(fed, np.maximum(rate, 0.0) / per_flow, 0.0).sum(axis=0)
     k = int(np.argmax(demand))
     return float(demand[k]), float(t[k])
+
+
+def vent_demand(model: BundleModel, reference: Reference, horizon: float) -> tuple[float, int, float]:
+    """The largest flow (the orifices' own) one unit must vent to tank to follow ``reference``
+    quasi-statically, which unit, and when [s] (:func:`_static_path`)."""
+    t, _, rate, per_flow = _static_path(model, reference, horizon)
+    out = np.maximum(-rate, 0.0) / per_flow
+    k, i = np.unravel_index(int(np.argmax(out)), out.shape)
+    return float(out[k, i]), int(k), float(t[i])
+
+
+def vent_capacity(model: BundleModel) -> float:
+    """The most flow (m^3/s, or kg/s for air) one unit vents: its tank port fully open, the
+    unit at supply pressure (an upper bound: it vents from lower pressures)."""
+    ports = model.valve.ports
+    return float(ports.flow(ports.port_width, model.supply_pressure, model.tank_pressure))
 
 
 def open_feed_inflows(model: BundleModel, chambers: tuple[tuple[int, ...], ...]) -> np.ndarray:
@@ -203,13 +225,25 @@ def supply_capacity(model: BundleModel) -> float:
     return float(open_feed_inflows(model, model.valve.chambers).sum())
 
 
-def flow_warning(model: BundleModel, reference: Reference, horizon: float) -> str:
-    """A warning line when the reference asks for more flow than the valve can pass, else ""."""
+def flow_warnings(model: BundleModel, reference: Reference, horizon: float) -> list[str]:
+    """A warning line for each way the reference asks for more flow than the valve passes:
+    into the bundle (every supply port fully open) and out of one unit (its tank port fully
+    open from supply pressure); both bounds are generous, so a line means the band or the
+    reference cannot be followed, not that it can."""
+    scale, unit = (6e4, "L/min") if model.fluid.kind == "liquid" else (1e3, "g/s")
+    out = []
     demand, when = flow_demand(model, reference, horizon)
     capacity = supply_capacity(model)
-    if demand <= capacity:
-        return ""
-    scale, unit = (6e4, "L/min") if model.fluid.kind == "liquid" else (1e3, "g/s")
-    return (f"the reference asks for more flow than the valve passes: {demand * scale:.3g} {unit} "
-            f"at t = {when:.4g} s to follow it at rest, {capacity * scale:.3g} {unit} with every "
-            f"supply port fully open (expect tracking errors; a min-energy band cannot hold)")
+    if demand > capacity:
+        out.append(f"the reference asks for more flow than the valve passes: {demand * scale:.3g} "
+                   f"{unit} at t = {when:.4g} s to follow it at rest, {capacity * scale:.3g} {unit} "
+                   f"with every supply port fully open (expect tracking errors; a min-energy band "
+                   f"cannot hold)")
+    vent, k, when = vent_demand(model, reference, horizon)
+    capacity = vent_capacity(model)
+    if vent > capacity:
+        out.append(f"the reference falls faster than the valve vents: unit {k + 1} must pass "
+                   f"{vent * scale:.3g} {unit} to tank at t = {when:.4g} s to follow it at rest, "
+                   f"{capacity * scale:.3g} {unit} through its tank port fully open from supply "
+                   f"pressure (expect tracking errors; a min-energy band cannot hold)")
+    return out

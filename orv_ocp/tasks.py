@@ -26,7 +26,7 @@ from .physics.bundle import BundleModel
 from .physics.energy import ENERGY_KEYS
 from .problem import Problem
 from .reference import Reference, parse_reference, peak
-from .statics import check_reach, flow_warning, hold, rest_state
+from .statics import check_reach, flow_warnings, hold, rest_state
 from .transcription import SCHEMES, DirectCollocation, OptimalControlProblem
 
 OBJECTIVES = ("force-tracking", "min-energy")
@@ -218,7 +218,7 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
                          opening_smoothing=s.opening_smoothing)
     model = problem.model(**overrides)
     check_reach(model, s.reference, s.horizon)
-    flow = flow_warning(model, s.reference, s.horizon)
+    flow = flow_warnings(model, s.reference, s.horizon)
     x, z, u, r = model.x, model.z, model.u, ca.SX.sym("r")
     sig = model.signals(x=x, z=z, u=u)
     force = sig["force"]
@@ -271,8 +271,7 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
         term_names=("squared_error", *ENERGY_KEYS),
         alg=model.alg if model.algebraics else None, alg_scale=model.alg_scale,
         z_scale=model.algebraic_scale, z_lb=z_lb, z_ub=z_ub)
-    return Task(problem, s, model, ocp, initial_state(model, s), energy_scale,
-                [flow] if flow else [])
+    return Task(problem, s, model, ocp, initial_state(model, s), energy_scale, flow)
 
 
 def _bounds(variables, s: OCPSettings) -> tuple[np.ndarray, np.ndarray]:

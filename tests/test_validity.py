@@ -191,3 +191,43 @@ def test_a_reference_faster_than_the_valve_is_a_warning():
     assert len(task.warnings) == 1
     assert task.warnings[0].startswith("the reference asks for more flow than the valve passes")
     assert "a min-energy band cannot hold" in task.warnings[0]
+
+
+def test_a_reference_falling_faster_than_the_valve_vents_is_a_warning_and_cannot_be_followed():
+    # four units stepped down in 0.2 s through a 1 L/min valve: the fully recruited unit must
+    # vent faster than its tank port passes even from supply pressure
+    from orv_ocp.simulate import replay
+    from orv_ocp.statics import vent_capacity, vent_demand
+    t = table("orv", 4, load={"kind": "mass-spring", "mass": "2 kg", "stiffness": "54000 N/m"},
+              valve={"model": "chamber", "rated_flow": "1 L/min"})
+    t["ocp"] = {"objective": "min-energy", "horizon": "1 s",
+                "reference": {"kind": "steps", "times": [0.0, 0.5], "values": ["340 N", "60 N"],
+                              "rise_time": "0.2 s"}}
+    task = build_task(orv_ocp.from_dict(t))
+    vents = [w for w in task.warnings if w.startswith("the reference falls faster than the valve vents")]
+    assert len(vents) == 1 and "a min-energy band cannot hold" in vents[0]
+    model, ref = task.model, task.settings.reference
+    vent, unit, when = vent_demand(model, ref, task.settings.horizon)
+    assert 0.5 <= when <= 0.7 and vent > vent_capacity(model)
+    # the capacity is the model's own tank flow: the unit at supply, its tank port fully open
+    # (the clearance's smooth opening is within 1e-5 of the port width there)
+    lo, _ = model.valve.stroke
+    x = model.state_vector(spool=[lo], pressure=[model.supply_pressure] * 4,
+                           contraction=model.rest_contraction([model.supply_pressure] * 4))
+    z = model.solve_algebraic(x[:, None], np.zeros((1, 1)))
+    out = model.signals(x=x, z=z, u=np.zeros(1))
+    tank_flow = np.array(out["tank_flow"]).ravel()
+    assert tank_flow[unit] == pytest.approx(vent_capacity(model), rel=1e-5)
+    # the fastest venting there is (the spool driven to the tank end at the start of the step,
+    # every port fully open to tank) still lags the reference by more than the band
+    x0 = task.x0
+    rate = max(abs(lo - x0[0]) / 1e-3, 1e-6)
+    grid = np.array([0.0, 0.5, 0.5 + abs(lo - x0[0]) / rate, 0.7])
+    controls = np.array([[0.0, -rate, 0.0]])
+    samples = np.union1d(np.linspace(0.0, 0.7, 141), grid)
+    states, algebraics, _ = replay(model, x0, grid, controls, samples)
+    force = np.array(model.signals.map(len(samples))(x=states, z=algebraics,
+                                                     u=np.repeat(controls[:, :1], len(samples), 1))["force"]).ravel()
+    late = samples >= 0.6
+    lag = force[late] - ref(samples[late])
+    assert np.max(lag) > task.settings.tolerance
