@@ -231,19 +231,15 @@ def flow_warnings(model: BundleModel, reference: Reference, horizon: float) -> l
     open from supply pressure); both bounds are generous, so a line means the band or the
     reference cannot be followed, not that it can."""
     scale, unit = (6e4, "L/min") if model.fluid.kind == "liquid" else (1e3, "g/s")
-    out = []
     demand, when = flow_demand(model, reference, horizon)
-    capacity = supply_capacity(model)
-    if demand > capacity:
-        out.append(f"the reference asks for more flow than the valve passes: {demand * scale:.3g} "
-                   f"{unit} at t = {when:.4g} s to follow it at rest, {capacity * scale:.3g} {unit} "
-                   f"with every supply port fully open (expect tracking errors; a min-energy band "
-                   f"cannot hold)")
-    vent, k, when = vent_demand(model, reference, horizon)
-    capacity = vent_capacity(model)
-    if vent > capacity:
-        out.append(f"the reference falls faster than the valve vents: unit {k + 1} must pass "
-                   f"{vent * scale:.3g} {unit} to tank at t = {when:.4g} s to follow it at rest, "
-                   f"{capacity * scale:.3g} {unit} through its tank port fully open from supply "
-                   f"pressure (expect tracking errors; a min-energy band cannot hold)")
-    return out
+    vent, k, vent_when = vent_demand(model, reference, horizon)
+    checks = [
+        (demand, supply_capacity(model), "the reference asks for more flow than the valve passes: "
+         "{need} at t = {when:.4g} s to follow it at rest, {have} with every supply port fully "
+         "open", when),
+        (vent, vent_capacity(model), f"the reference falls faster than the valve vents: unit "
+         f"{k + 1} must pass {{need}} to tank at t = {{when:.4g}} s to follow it at rest, {{have}} "
+         f"through its tank port fully open from supply pressure", vent_when)]
+    return [text.format(need=f"{need * scale:.3g} {unit}", have=f"{have * scale:.3g} {unit}",
+                        when=t) + " (expect tracking errors; a min-energy band cannot hold)"
+            for need, have, text, t in checks if need > have]

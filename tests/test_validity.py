@@ -180,14 +180,20 @@ def test_quasi_static_flow_demand_is_what_the_optimum_draws():
     assert demand < supply_capacity(model) and build_task(problem).warnings == []
 
 
-def test_a_reference_faster_than_the_valve_is_a_warning():
-    # four units stepped up in 0.2 s through a 1 L/min valve: more flow than it can pass
+def _stepped(first: str, second: str):
+    """Four units on a 1 L/min valve, min energy, stepped from ``first`` to ``second`` at
+    0.5 s in 0.2 s."""
     t = table("orv", 4, load={"kind": "mass-spring", "mass": "2 kg", "stiffness": "54000 N/m"},
               valve={"model": "chamber", "rated_flow": "1 L/min"})
     t["ocp"] = {"objective": "min-energy", "horizon": "1 s",
-                "reference": {"kind": "steps", "times": [0.0, 0.5], "values": ["60 N", "340 N"],
+                "reference": {"kind": "steps", "times": [0.0, 0.5], "values": [first, second],
                               "rise_time": "0.2 s"}}
-    task = build_task(orv_ocp.from_dict(t))
+    return build_task(orv_ocp.from_dict(t))
+
+
+def test_a_reference_faster_than_the_valve_is_a_warning():
+    # four units stepped up in 0.2 s through a 1 L/min valve: more flow than it can pass
+    task = _stepped("60 N", "340 N")
     assert len(task.warnings) == 1
     assert task.warnings[0].startswith("the reference asks for more flow than the valve passes")
     assert "a min-energy band cannot hold" in task.warnings[0]
@@ -198,12 +204,7 @@ def test_a_reference_falling_faster_than_the_valve_vents_is_a_warning_and_cannot
     # vent faster than its tank port passes even from supply pressure
     from orv_ocp.simulate import replay
     from orv_ocp.statics import vent_capacity, vent_demand
-    t = table("orv", 4, load={"kind": "mass-spring", "mass": "2 kg", "stiffness": "54000 N/m"},
-              valve={"model": "chamber", "rated_flow": "1 L/min"})
-    t["ocp"] = {"objective": "min-energy", "horizon": "1 s",
-                "reference": {"kind": "steps", "times": [0.0, 0.5], "values": ["340 N", "60 N"],
-                              "rise_time": "0.2 s"}}
-    task = build_task(orv_ocp.from_dict(t))
+    task = _stepped("340 N", "60 N")
     vents = [w for w in task.warnings if w.startswith("the reference falls faster than the valve vents")]
     assert len(vents) == 1 and "a min-energy band cannot hold" in vents[0]
     model, ref = task.model, task.settings.reference
