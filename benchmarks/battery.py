@@ -318,11 +318,13 @@ def markdown(rows: list[dict]) -> str:
                          f"{g['verify_pct']:.0f} % | {g['median_time_s']:.3g} |")
     failed = [r for r in rows if not r["verified"]]
     if failed:
-        lines += ["", "| case | status | force_rms | max deviation | iterations (all attempts) | time [s] |",
+        lines += ["", "| case | status | force_rms | max deviation | iterations (all attempts) "
+                  "| time [s] |",
                   "|---|---|---|---|---|---|"]
         for r in failed:
             lines.append(f"| {r['case']} | {_short(r)} | {_fmt(r.get('force_rms'))} | "
-                         f"{_fmt(r.get('max_deviation'))} | {r.get('iterations_all', r.get('iterations', '-'))} | "
+                         f"{_fmt(r.get('max_deviation'))} | "
+                         f"{r.get('iterations_all', r.get('iterations', '-'))} | "
                          f"{_fmt(r.get('solve_time_s'))} |")
     return "\n".join(lines) + "\n"
 
@@ -369,7 +371,8 @@ def main(argv=None) -> int:
     ap.add_argument("--ocp", action="append", default=[], metavar="KEY=VALUE",
                     help="an [ocp] key written into every case (repeatable), e.g. continuation=1")
     ap.add_argument("--draw", action="append", default=[], metavar="FACTOR=VALUE",
-                    help=f"keep only the cases with this draw (repeatable; factors: {', '.join(FACTORS)})")
+                    help=f"keep only the cases with this draw (repeatable; factors: "
+                         f"{', '.join(FACTORS)})")
     args = ap.parse_args(argv)
     if args.cases < 1:
         ap.error(f"--cases must be at least 1 (got {args.cases})")

@@ -146,8 +146,8 @@ def rest_state(model: BundleModel, state: StaticState) -> np.ndarray:
 def _static_path(model: BundleModel, reference: Reference, horizon: float):
     """Along the static states holding F_ref(t): the times [s], each unit's pressure [Pa], the
     rate of its fluid volume (V_k + V_dead)(1 + beta (P_k - P_T)) [m^3/s] (its displacement and
-    the fluid's compression), and the orifice flow per unit of that rate (the orifices' own:
-    1 for a liquid, kg/m^3 for air)."""
+    the fluid's compression), and the volume rate per unit of orifice flow (1 for a liquid;
+    for air, m^3/s per kg/s at the unit's pressure): rate / per_flow is the orifices' own flow."""
     t = fine_times(reference, horizon, samples=2001)
     force = np.asarray(reference(t), float)
     n = model.units
@@ -231,15 +231,23 @@ def flow_warnings(model: BundleModel, reference: Reference, horizon: float) -> l
     open from supply pressure); both bounds are generous, so a line means the band or the
     reference cannot be followed, not that it can."""
     scale, unit = (6e4, "L/min") if model.fluid.kind == "liquid" else (1e3, "g/s")
+
+    def amount(q: float) -> str:
+        return f"{q * scale:.3g} {unit}"
+
+    after = " (expect tracking errors; a min-energy band cannot hold)"
+    out = []
     demand, when = flow_demand(model, reference, horizon)
-    vent, k, vent_when = vent_demand(model, reference, horizon)
-    checks = [
-        (demand, supply_capacity(model), "the reference asks for more flow than the valve passes: "
-         "{need} at t = {when:.4g} s to follow it at rest, {have} with every supply port fully "
-         "open", when),
-        (vent, vent_capacity(model), f"the reference falls faster than the valve vents: unit "
-         f"{k + 1} must pass {{need}} to tank at t = {{when:.4g}} s to follow it at rest, {{have}} "
-         f"through its tank port fully open from supply pressure", vent_when)]
-    return [text.format(need=f"{need * scale:.3g} {unit}", have=f"{have * scale:.3g} {unit}",
-                        when=t) + " (expect tracking errors; a min-energy band cannot hold)"
-            for need, have, text, t in checks if need > have]
+    capacity = supply_capacity(model)
+    if demand > capacity:
+        out.append(f"the reference asks for more flow than the valve passes: {amount(demand)} at "
+                   f"t = {when:.4g} s to follow it at rest, {amount(capacity)} with every supply "
+                   f"port fully open" + after)
+    vent, k, when = vent_demand(model, reference, horizon)
+    capacity = vent_capacity(model)
+    if vent > capacity:
+        out.append(f"the reference falls faster than the valve vents: unit {k + 1} must pass "
+                   f"{amount(vent)} to tank at t = {when:.4g} s to follow it at rest, "
+                   f"{amount(capacity)} through its tank port fully open from supply pressure"
+                   + after)
+    return out

@@ -205,7 +205,8 @@ def test_a_reference_falling_faster_than_the_valve_vents_is_a_warning_and_cannot
     from orv_ocp.simulate import replay
     from orv_ocp.statics import vent_capacity, vent_demand
     task = _stepped("340 N", "60 N")
-    vents = [w for w in task.warnings if w.startswith("the reference falls faster than the valve vents")]
+    vents = [w for w in task.warnings
+             if w.startswith("the reference falls faster than the valve vents")]
     assert len(vents) == 1 and "a min-energy band cannot hold" in vents[0]
     model, ref = task.model, task.settings.reference
     vent, unit, when = vent_demand(model, ref, task.settings.horizon)
@@ -219,16 +220,15 @@ def test_a_reference_falling_faster_than_the_valve_vents_is_a_warning_and_cannot
     out = model.signals(x=x, z=z, u=np.zeros(1))
     tank_flow = np.array(out["tank_flow"]).ravel()
     assert tank_flow[unit] == pytest.approx(vent_capacity(model), rel=1e-5)
-    # the fastest venting there is (the spool driven to the tank end at the start of the step,
-    # every port fully open to tank) still lags the reference by more than the band
-    x0 = task.x0
-    rate = max(abs(lo - x0[0]) / 1e-3, 1e-6)
-    grid = np.array([0.0, 0.5, 0.5 + abs(lo - x0[0]) / rate, 0.7])
-    controls = np.array([[0.0, -rate, 0.0]])
+    # the fastest venting there is (the spool driven to the tank end within 1 ms of the step's
+    # start, every port fully open to tank) still lags the reference by more than the band
+    # all through the step's second half
+    travel = abs(lo - task.x0[0])
+    grid = np.array([0.0, 0.5, 0.501, 0.7])
+    controls = np.array([[0.0, -travel / 1e-3, 0.0]])
     samples = np.union1d(np.linspace(0.0, 0.7, 141), grid)
-    states, algebraics, _ = replay(model, x0, grid, controls, samples)
-    force = np.array(model.signals.map(len(samples))(x=states, z=algebraics,
-                                                     u=np.repeat(controls[:, :1], len(samples), 1))["force"]).ravel()
+    states, algebraics, _ = replay(model, task.x0, grid, controls, samples)
+    force = np.array(model.signals.map(len(samples))(
+        x=states, z=algebraics, u=np.zeros((1, len(samples))))["force"]).ravel()
     late = samples >= 0.6
-    lag = force[late] - ref(samples[late])
-    assert np.max(lag) > task.settings.tolerance
+    assert np.min(force[late] - ref(samples[late])) > task.settings.tolerance
