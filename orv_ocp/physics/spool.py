@@ -55,6 +55,11 @@ class IdealSpool:
         """d/dt of (s,) for one spool."""
         return [control]
 
+    @property
+    def bandwidth(self) -> float:
+        """How fast the position follows its command [rad/s]: at once (inf)."""
+        return math.inf
+
 
 @dataclass(frozen=True)
 class DynamicSpool:
@@ -113,6 +118,11 @@ class DynamicSpool:
     def omega(self) -> float:
         """Natural angular frequency w_v [rad/s]."""
         return 2.0 * math.pi * self.natural_frequency
+
+    @property
+    def bandwidth(self) -> float:
+        """How fast the position follows its command [rad/s]: w_v."""
+        return self.omega
 
     def rates(self, state, control):
         """d/dt of (s, s') for one spool."""
