@@ -25,7 +25,7 @@ PRESSURE_GAIN = 5.0       # full port opening for a 20 % (of supply) pressure er
 SPOOL_TIME = 5e-3         # s, how fast the ideal spool follows its target in the loop
 #: A spool with dynamics lags its command: the loop is kept this many times slower than the
 #: spool's bandwidth, and no faster than the grid's longest interval resolves (at
-#: PRESSURE_GAIN, a battery case's loop ran at 1e3 to 2e5 1/s against a 1257 rad/s spool and
+#: PRESSURE_GAIN, the battery's loops ran at 850 to 1.65e5 1/s against a 1257 rad/s spool and
 #: chattered: benchmarks/README.md "The feedforward's pressure loop")
 SPOOL_MARGIN = 4.0
 
@@ -99,7 +99,7 @@ def loop_rate(task: Task, gain: float, error: float = 0.05) -> float:
     st = hold(model, float(np.median(task.reference_at(times))), strict=False)
     n, k = model.units, st.partial
     delta = error * (model.supply_pressure - model.tank_pressure)
-    row = model.state_names.index(f"pressure_{k + 1}")
+    row = model.valve.spools * len(model.spool.states_per_spool) + k     # as in _law
     onehot = [float(i == k) for i in range(n)]
     rates = []
     for sign in (1.0, -1.0):
