@@ -50,6 +50,7 @@ from orv_ocp.compiled import cache_dir  # noqa: E402
 from orv_ocp.errors import ProblemError  # noqa: E402
 from orv_ocp.results import write_atomic, write_json  # noqa: E402
 from orv_ocp.solve import SUCCESS  # noqa: E402
+from orv_ocp.sweep import single_threaded  # noqa: E402
 from orv_ocp.statics import force_range, static_reach  # noqa: E402
 
 SYSTEMS = ("orv", "mvs")
@@ -214,6 +215,7 @@ def solve_file(path: str, result_path: str | None = None) -> dict:
 
 
 def _child(path: str, result_path: str, conn) -> None:
+    single_threaded()           # as a sweep's worker: the cases run side by side
     try:
         conn.send(solve_file(path, result_path))
     except Exception as exc:          # a crash is a finding of the battery, reported as such
