@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from .errors import ProblemError, SolveError
+from .threads import single_threaded
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 PROG = "orv-ocp"
@@ -287,6 +288,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         previous = signal.signal(signal.SIGINT, _interrupted)
     except ValueError:
         previous = None
+    single_threaded()
     try:
         args = build_parser().parse_args(argv)
         if args.command is None:

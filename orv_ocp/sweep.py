@@ -38,6 +38,7 @@ from typing import Any, Callable, Iterable
 
 from .errors import ProblemError
 from .physics.energy import ENERGY_KEYS
+from .threads import single_threaded
 
 RESULT_COLUMNS = ("status", "success", "objective", "tracking_rmse",
                   *ENERGY_KEYS, "throttling", "replay_supply", "replay_throttling",
@@ -233,21 +234,11 @@ PR_SET_PDEATHSIG = 1        # linux/prctl.h
 PARENT_CHECK_S = 0.5
 
 
-def single_threaded() -> None:
-    """For a process that solves beside others sharing the cores (a sweep's or the battery's
-    worker): OpenMP capped at one thread, unless the environment sets it already. It acts
-    before IPOPT's library first loads in the process, which reads it then. MUMPS's OpenMP
-    threads only spin against the other workers; with two workers on two cores the cap took
-    17 of the battery's dynamic-spool cases (the same iterations) from a sum of 460 to 380 s
-    (benchmarks/README.md "One OpenMP thread per worker")."""
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-
-
 def _worker_start(parent: int) -> None:
     """A local worker ends with its sweep. On Linux the kernel kills it when the sweep dies
     (prctl PR_SET_PDEATHSIG, even while a solve holds the interpreter); elsewhere a thread
     checks the parent every PARENT_CHECK_S. Ctrl-C is the sweep's to handle, not the workers'.
-    It solves single-threaded (:func:`single_threaded`)."""
+    It solves single-threaded (:func:`~orv_ocp.threads.single_threaded`)."""
     single_threaded()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if sys.platform.startswith("linux"):
@@ -345,7 +336,7 @@ def connect(address: str, timeout: float = 10.0):
 
 
 def _worker_case(*job) -> dict:
-    """:func:`run_case` on a Dask worker, single-threaded (:func:`single_threaded`)."""
+    """:func:`run_case` on a Dask worker, single-threaded (:func:`~orv_ocp.threads.single_threaded`)."""
     single_threaded()
     return run_case(*job)
 
