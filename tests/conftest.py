@@ -51,3 +51,13 @@ MASS_SPRING = {"kind": "mass-spring", "mass": "2 kg", "stiffness": "20000 N/m",
 @pytest.fixture
 def root() -> Path:
     return ROOT
+
+
+@pytest.fixture(params=[None, "2"], ids=["unset", "user-set"])
+def omp_threads(request, monkeypatch):
+    """``OMP_NUM_THREADS`` unset, or set by the user to 2; the value (None when unset)."""
+    if request.param is None:
+        monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    else:
+        monkeypatch.setenv("OMP_NUM_THREADS", request.param)
+    return request.param

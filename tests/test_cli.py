@@ -165,15 +165,10 @@ def test_ctrl_c_during_a_solve_is_one_line_exit_130(tmp_path):
     assert not (out / "result.json").exists()
 
 
-@pytest.mark.parametrize("user", [None, "2"])
-def test_every_command_solves_single_threaded_unless_told_otherwise(monkeypatch, user):
+def test_every_command_solves_single_threaded_unless_told_otherwise(omp_threads):
     # one OpenMP thread, set before IPOPT's library loads: a sweep's worker and orv-ocp solve
     # of the same problem then round alike; a user's own setting stands
     from orv_ocp.cli import main
 
-    if user is None:
-        monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
-    else:
-        monkeypatch.setenv("OMP_NUM_THREADS", user)
     assert main([]) == 2                 # (no command: a usage error, after the cap)
-    assert os.environ["OMP_NUM_THREADS"] == (user or "1")
+    assert os.environ["OMP_NUM_THREADS"] == (omp_threads or "1")

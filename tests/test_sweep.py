@@ -278,18 +278,13 @@ def test_ctrl_c_of_a_sweep_is_one_line_exit_130_and_ends_its_workers(tmp_path):
     assert len(rows) < 6
 
 
-@pytest.mark.parametrize("user", [None, "2"])
-def test_a_local_worker_solves_single_threaded_unless_told_otherwise(monkeypatch, user):
+def test_a_local_worker_solves_single_threaded_unless_told_otherwise(omp_threads):
     # MUMPS's OpenMP threads only spin against the other workers: each worker caps them at one
     # before IPOPT's library loads, and a user's own setting stands
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
-    if user is None:
-        monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
-    else:
-        monkeypatch.setenv("OMP_NUM_THREADS", user)
     with ProcessPoolExecutor(1, mp_context=get_context("spawn"), initializer=sweep._worker_start,
                              initargs=(os.getpid(),)) as pool:
-        assert pool.submit(os.getenv, "OMP_NUM_THREADS").result() == (user or "1")
-    assert os.getenv("OMP_NUM_THREADS") == user         # the sweep's own process is untouched
+        assert pool.submit(os.getenv, "OMP_NUM_THREADS").result() == (omp_threads or "1")
+    assert os.getenv("OMP_NUM_THREADS") == omp_threads     # the sweep's own process is untouched
