@@ -50,8 +50,8 @@ from orv_ocp.compiled import cache_dir  # noqa: E402
 from orv_ocp.errors import ProblemError  # noqa: E402
 from orv_ocp.results import write_atomic, write_json  # noqa: E402
 from orv_ocp.solve import SUCCESS  # noqa: E402
-from orv_ocp.threads import single_threaded  # noqa: E402
 from orv_ocp.statics import force_range, static_reach  # noqa: E402
+from orv_ocp.threads import single_threaded  # noqa: E402
 
 SYSTEMS = ("orv", "mvs")
 LOADS = ("isometric", "mass-spring")

@@ -336,7 +336,8 @@ def connect(address: str, timeout: float = 10.0):
 
 
 def _worker_case(*job) -> dict:
-    """:func:`run_case` on a Dask worker, single-threaded (:func:`~orv_ocp.threads.single_threaded`)."""
+    """:func:`run_case` on a Dask worker, single-threaded
+    (:func:`~orv_ocp.threads.single_threaded`)."""
     single_threaded()
     return run_case(*job)
 

@@ -13,5 +13,6 @@ def single_threaded() -> None:
     sharing the cores: with two workers on two cores the cap took 17 of the battery's
     dynamic-spool cases (the same iterations) from a sum of 460 to 380 s; and one thread
     everywhere means one rounding, so a sweep's case and ``orv-ocp solve`` of the same problem
-    take the same path whatever the machine's core count (benchmarks/README.md "One OpenMP thread per worker")."""
+    take the same path whatever the machine's core count (benchmarks/README.md "One OpenMP
+    thread per worker")."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
