@@ -304,6 +304,8 @@ class Solver:
                        force_ref=task.reference_at(times),
                        tracking_rmse=float(np.sqrt(max(terms[0], 0.0))), controls_grid=U)
         sol.warnings += task.warnings      # the task's own (a failed solve needs them most)
+        if not ok:      # where IPOPT stopped short of the model's own equations
+            sol.stats["worst_violation"] = worst_violation(nlp, task, np.array(out["g"]).ravel())
         violation = task.path_violation(nlp.t_grid, nlp.layout.slacks(w))
         if ok and violation:   # converged to the least violation: no solution of the task
             ok = sol.success = False
@@ -328,6 +330,27 @@ class Solver:
                               f"{v['worst_time']:.4g} s, force rms {v.get('force_rms', float('nan')):.3g} "
                               f"of the peak (limit {FORCE_RMS_LIMIT:g})")
         return sol
+
+
+def worst_violation(nlp: CollocationNLP, task: Task, g: np.ndarray) -> dict:
+    """The NLP constraint ``g`` violates most (:meth:`~orv_ocp.transcription.CollocationNLP.
+    worst_violation`), named for the task's model: ``{"constraint", "t_start", "t_end",
+    "violation"}`` (times [s] of its interval, t = 0 for the initial state, T for an end value,
+    the horizon for a control hold; the violation scaled, as IPOPT sees it)."""
+    model = task.model
+    w = nlp.worst_violation(g)
+    kind, row, k = w["kind"], w["row"], w["interval"]
+    names = {"initial state": model.state_names, "collocation": model.state_names,
+             "continuity": model.state_names, "control hold": model.control_names,
+             "algebraic": model.algebraic_names, "terminal": tuple(task.settings.end or ()),
+             "path": ("the force band",)}[kind]      # (a task's one path constraint: its band)
+    name = {"terminal": f"end value of {names[row]}", "path": names[0]}.get(
+        kind, f"{kind} of {names[row]}")
+    t = nlp.t_grid
+    span = {"initial state": (t[0], t[0]), "terminal": (t[-1], t[-1])}.get(
+        kind, (t[0], t[-1]) if k is None else (t[k], t[k + 1]))
+    return {"constraint": name, "t_start": float(span[0]), "t_end": float(span[1]),
+            "violation": w["violation"]}
 
 
 def verify_by_replay(sol: Solution, x0: np.ndarray) -> dict:

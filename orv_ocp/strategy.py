@@ -39,7 +39,9 @@ wrong on problems nobody tuned, and each has its remedy here:
   smaller deviation) is returned.
 
 Every returned solution says how it was found (``strategy`` in its stats): the rounds, the
-grids' sizes, and each attempt's status.
+grids' sizes, and each attempt's status. One that ends where IPOPT called the NLP infeasible
+gets a warning saying which of the model's equations IPOPT left violated most, where, and that
+the verdict is IPOPT's local one (:func:`_locally_infeasible`).
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ import numpy as np
 
 from .simulate import interval_errors
 from .solve import SUCCESS, Solution, Solver
-from .tasks import BAND_PENALTY, Task, build_task
+from .tasks import BAND_PENALTY, Task, build_task, parse_settings
 from .validity import atmosphere
 
 #: Each flagged interval becomes this many equal ones.
@@ -144,7 +146,35 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
     lower = _lower_unconverged(sol, log)
     if lower:
         sol.warnings.append(lower)
+    stuck = _locally_infeasible(sol, log)
+    if stuck:
+        sol.warnings.append(stuck)
     return sol
+
+
+def _locally_infeasible(sol: Solution, log: list) -> str:
+    """A warning when the returned solve ended where IPOPT called the NLP infeasible: which
+    attempts did, with what relaxed, and which of the model's equations IPOPT could not satisfy
+    (``worst_violation`` in the stats). IPOPT's verdict is local (its restoration phase stopped
+    at a minimum of the constraint violation), so it is said to be no proof."""
+    if sol.stats["return_status"] != "Infeasible_Problem_Detected":
+        return ""
+    s = sol.task.settings
+    stuck = sum(a["status"] == "Infeasible_Problem_Detected" for a in log)
+    relaxed = [f"the force band elastic (penalty {s.band_penalty:g})" if s.band_penalty else "",
+               "the pressures from {:.4g} to {:.4g} MPa".format(s.pressure_min / 1e6,
+                                                                   s.pressure_max / 1e6)
+               if _pressures(s) != _pressures(parse_settings(sol.task.problem)) else ""]
+    relaxed = " and ".join(r for r in relaxed if r)
+    w = sol.stats.get("worst_violation")
+    when = "" if not w else (f"at t = {w['t_start']:.4g} s" if w["t_start"] == w["t_end"]
+                             else f"on t = {w['t_start']:.4g} to {w['t_end']:.4g} s")
+    where = (f"; where it stopped, the {w['constraint']} {when} is violated by "
+             f"{w['violation']:.3g} (scaled)" if w else "")
+    return (f"IPOPT stopped at a point of local infeasibility in {stuck} of {len(log)} attempts, "
+            f"the returned one{' with ' + relaxed if relaxed else ''}{where}. That is IPOPT's "
+            f"local verdict, no proof that the task has no solution (try other [ocp] intervals, "
+            f"or a slower reference)")
 
 
 def _continued(task: Task, solver: Solver, log: list, options) -> Solution | None:

@@ -197,3 +197,62 @@ def _check_structured_derivatives(scheme, compiled, tmp_path, elastic):
     assert np.allclose(np.array(D.jac_g(*args[:2])[1]), np.array(jac), rtol=1e-12, atol=1e-12)
     assert np.allclose(np.array(D.hess_lag(*args)), np.array(hess), rtol=1e-12, atol=1e-12)
     assert D.hess_lag.sparsity_out(0).is_triu()
+
+
+def test_the_worst_violation_is_found_where_the_trajectory_breaks_the_constraint():
+    # x' = -z + u, 0 = x - z, |x| <= 0.1 at every grid point (hard), the control of interval 6
+    # held (and, in a second OCP, x(T) = 0.2 instead of the band): trajectories constant on
+    # each interval (x' = 0 there), each breaking one constraint
+    def nlp_of(**extra):
+        ocp = OptimalControlProblem(
+            ode=ca.Function("f", [x, z, u], [-z + u]), lagrange=ca.Function("L", [x, z, u, r], [u**2]),
+            horizon=T, x_scale=np.ones(1), u_scale=np.ones(1), x_lb=np.array([-10.0]),
+            x_ub=np.array([10.0]), u_lb=-np.full(1, 10.0), u_ub=np.full(1, 10.0),
+            alg=ca.Function("g", [x, z, u], [x - z]), alg_scale=np.ones(1), z_scale=np.ones(1),
+            z_lb=np.array([-10.0]), z_ub=np.array([10.0]), **extra)
+        hold = np.arange(10) == 6
+        return DirectCollocation(intervals=10, degree=3, hold=hold).transcribe(ocp)
+
+    def worst(nlp, level, x0=None, bump=None):
+        """x = z = u = level[k] on interval k, X_k = level[k], X_N = level[-1]; ``bump(w)``."""
+        X = np.append(level, level[-1])[None, :]
+        U = np.array(level, float)[None, :]
+        Xc = np.repeat(U[:, :, None], 3, axis=2)
+        w = nlp.pack(X, U, Xc, Xc.copy())
+        if bump:
+            bump(w, nlp.layout.block)
+        p = nlp.parameters([X[0, 0] if x0 is None else x0], [0.0], np.zeros((1, 10, 3)),
+                           np.zeros((1, 10)))
+        g = ca.Function("g", [nlp.nlp["x"], nlp.nlp["p"]], [nlp.nlp["g"]])(w, p)
+        return nlp.worst_violation(np.array(g).ravel())
+
+    band = nlp_of(path=ca.Function("h", [x, u, r], [x]), path_lb=np.array([-0.1]),
+                  path_ub=np.array([0.1]))
+    ok = np.full(10, 0.1)
+    assert worst(band, ok)["violation"] == pytest.approx(0.0, abs=1e-12)
+    assert worst(band, np.full(10, 0.2)) == {"kind": "path", "row": 0, "interval": 0,
+                                             "violation": pytest.approx(0.1)}
+    # interval 3 ends at 0.05, X_4 is 0.1
+    assert worst(band, np.where(np.arange(10) < 4, 0.05, 0.1)) == {
+        "kind": "continuity", "row": 0, "interval": 3, "violation": pytest.approx(0.05)}
+    assert worst(band, ok, x0=0.4) == {"kind": "initial state", "row": 0, "interval": None,
+                                       "violation": pytest.approx(0.3)}
+
+    def control_6(w, block):      # U_6 off its hold by 0.5 (x' off by 0.5: h x' = 0.1)
+        w[6 * block + 1] += 0.5
+
+    def z_4(w, block):            # z at interval 4's second point off by 0.5 (h x' = 0.1)
+        w[4 * block + 1 + 1 + 3 + 1] += 0.5
+    assert worst(band, ok, bump=control_6) == {"kind": "control hold", "row": 0, "interval": None,
+                                               "violation": pytest.approx(0.5)}
+    assert worst(band, ok, bump=z_4) == {"kind": "algebraic", "row": 0, "interval": 4,
+                                         "violation": pytest.approx(0.5)}
+    def x_2(w, block):            # x at interval 2's first point off (the polynomial's slopes)
+        w[2 * block + 1 + 1] += 0.5
+    assert {k: v for k, v in worst(band, ok, bump=x_2).items() if k != "violation"} == {
+        "kind": "collocation", "row": 0, "interval": 2}
+    end = nlp_of(terminal=ca.Function("e", [x], [x - 0.2]), terminal_lb=np.zeros(1),
+                 terminal_ub=np.zeros(1))
+    assert worst(end, np.full(10, 0.05)) == {"kind": "terminal", "row": 0, "interval": None,
+                                             "violation": pytest.approx(0.15)}
+    assert worst(end, np.full(10, 0.2), bump=control_6)["kind"] == "control hold"

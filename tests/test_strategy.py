@@ -342,3 +342,35 @@ def test_an_unverified_continued_optimum_falls_back_to_the_plain_first_solve():
     continued, plain = sol.stats["strategy"]["attempts"][1], sol.stats["strategy"]["attempts"][2]
     assert not continued["verified"] and not plain["verified"]
     assert sol.objective in (continued["objective"], plain["objective"])
+
+
+def test_an_nlp_ipopt_calls_infeasible_is_reported_failed_with_where_it_stopped():
+    # orv_min_energy asked to end at 0.5 m/s on a 50 kN/m spring, 1 kg: the load's end state
+    # the band and the bundle cannot give (the terminal rows are hard even with the band elastic)
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_min_energy.toml").raw)
+    raw["ocp"]["end"] = {"velocity": "0.5 m/s"}
+    sol = orv_ocp.solve(orv_ocp.from_dict(raw))
+    assert not sol.success and sol.stats["return_status"] == "Infeasible_Problem_Detected"
+    worst = sol.stats["worst_violation"]
+    assert worst["constraint"] == "end value of velocity" and worst["t_start"] == worst["t_end"] == 2.0
+    assert worst["violation"] > 1e-3
+    [note] = [w for w in sol.warnings if w.startswith("IPOPT stopped at a point of local infeasibility")]
+    attempts = sol.stats["strategy"]["attempts"]
+    stuck = sum(a["status"] == "Infeasible_Problem_Detected" for a in attempts)
+    assert f"in {stuck} of {len(attempts)} attempts" in note and "force band elastic" in note
+    assert "end value of velocity at t = 2 s" in note and "no proof" in note
+    # a converged solve carries neither
+    ok = orv_ocp.solve(orv_ocp.load(PROBLEMS / "orv_min_energy.toml"))
+    assert ok.success and "worst_violation" not in ok.stats
+    assert not any("local infeasibility" in w for w in ok.warnings)
+
+
+def test_pressure_bounds_that_exclude_the_initial_state_are_refused():
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_min_energy.toml").raw)
+    raw["ocp"]["pressure_max"] = "0.2 MPa"      # F_ref(0) = 140 N needs unit 1 at 0.555 MPa
+    with pytest.raises(orv_ocp.ProblemError, match=r"\[ocp\] pressure_max = 0.2 MPa excludes the "
+                       r"initial state: .* has pressure_1 at 0.5549 MPa gauge"):
+        build_task(orv_ocp.from_dict(raw))
+    raw["ocp"].update(pressure_max="0.7 MPa", pressure_min="0.1 MPa", initial="rest")
+    with pytest.raises(orv_ocp.ProblemError, match=r"pressure_min = 0.1 MPa .* every unit at tank"):
+        build_task(orv_ocp.from_dict(raw))

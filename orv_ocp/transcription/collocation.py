@@ -297,6 +297,45 @@ class CollocationNLP:
             Zc_cols = np.zeros((0, N))
         return self.layout.join(X / xs, U / o.u_scale[:, None], Xc_cols, Zc_cols)
 
+    def worst_violation(self, g: np.ndarray) -> dict:
+        """Where the constraints ``g`` (the NLP's, scaled, at some point) are violated most:
+        ``{"kind", "row", "interval", "violation"}``. ``kind``: "initial state", "collocation"
+        (the ODE at a collocation point; ``row`` a state), "algebraic" (``row`` an algebraic
+        equation), "continuity" (an interval's end against the next grid state; ``row`` a
+        state), "path" (``row`` a path constraint's, either side of an elastic one),
+        "terminal" or "control hold"; ``interval`` k (None outside the intervals);
+        ``violation`` the scaled amount beyond the bound (0 at a feasible point)."""
+        g = np.asarray(g, float).ravel()
+        excess = np.maximum(np.maximum(self.lbg - g, g - self.ubg), 0.0)
+        i = int(np.argmax(excess))
+        o, L = self.ocp, self.layout
+        nx, nz, d, N = o.nx, o.nz, L.degree, L.intervals
+        per = (len(self.lbg) - nx - self._tail_size()) // N
+        out = {"violation": float(excess[i]), "interval": None}
+        if i < nx:
+            return {**out, "kind": "initial state", "row": i}
+        if i >= nx + N * per:
+            j = i - nx - N * per
+            nt = len(o.terminal_lb) if o.terminal is not None else 0
+            return {**out, "kind": "terminal" if j < nt else "control hold",
+                    "row": j if j < nt else (j - nt) % o.nu}
+        k, j = divmod(i - nx, per)
+        out["interval"] = k
+        if j < (nx + nz) * d:
+            j %= nx + nz
+            return {**out, "kind": "collocation" if j < nx else "algebraic",
+                    "row": j if j < nx else j - nx}
+        j -= (nx + nz) * d
+        if j < nx:
+            return {**out, "kind": "continuity", "row": j}
+        npath = int(o.path.size1_out(0))
+        return {**out, "kind": "path", "row": (j - nx) % npath}
+
+    def _tail_size(self) -> int:
+        """The constraints after the intervals' (terminal, control holds)."""
+        o = self.ocp
+        return (len(o.terminal_lb) if o.terminal is not None else 0) + o.nu * len(self.held)
+
     def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """SI states at the grid (nx, N+1), controls (nu, N), states at the collocation
         points (nx, N, d) and algebraic variables there (nz, N, d) from a decision vector."""
