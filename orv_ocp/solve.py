@@ -224,7 +224,8 @@ class Solver:
             N, d = self.nlp.layout.intervals, self.nlp.layout.degree
             X = np.tile(self.task.x0[:, None], N + 1)
             Xc = np.tile(self.task.x0[:, None, None], (1, N, d))
-            U = np.zeros((self.task.ocp.nu, N))
+            # every spool held where it starts (a spool with dynamics by its holding command)
+            U = np.tile(self.task.model.holding_controls(self.task.x0)[:, None], (1, N))
         return self.pack(X, U, Xc), time.perf_counter() - start
 
     def pack(self, X: np.ndarray, U: np.ndarray, Xc: np.ndarray) -> np.ndarray:
@@ -234,8 +235,10 @@ class Solver:
         nx = Xc.shape[0]
         points = Xc.reshape(nx, N * d)
         Zc = self.task.model.solve_algebraic(points, np.repeat(U, d, axis=1)).reshape(-1, N, d)
+        # an elastic band's slacks are set to the guess's miss (the band rows then hold exactly);
         # a guess from an optimum may sit on a bound within IPOPT's relaxation (1e-8): clip it
-        return np.clip(self.nlp.pack(X, U, Xc, Zc), self.nlp.lbw, self.nlp.ubw)
+        w = self.nlp.pack(X, U, Xc, Zc, r_grid=self.reference_samples()[1])
+        return np.clip(w, self.nlp.lbw, self.nlp.ubw)
 
     def solve(self, *, warm_start: dict | None = None, guess: np.ndarray | None = None,
               x0: np.ndarray | None = None, u_prev: np.ndarray | None = None,

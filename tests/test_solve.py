@@ -7,6 +7,7 @@ import subprocess
 import sys
 import tomllib
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -153,6 +154,33 @@ def test_without_feedforward_ipopt_does_worse():
                                    solver={"max_iter": 150})
     cold = Solver(build_task(problem, settings)).solve()
     assert not cold.success or cold.tracking_rmse > 5.0
+
+
+def test_the_static_guess_holds_each_spool_where_it_starts():
+    # a dynamic spool commanded to 0 would leave its holding position at once: the static guess
+    # commands it to stay (x0 held is then a trajectory of the NLP but for the clearance's
+    # leakage between the ports, which drifts the pressures: 0.107 scaled on an interval)
+    t = _small(feedforward=False)
+    t["valve"].update(spool="dynamic")
+    t["ocp"]["reference"] = {"kind": "sine", "mean": "200 N", "amplitude": "60 N", "frequency": "0.75 Hz"}
+    task = build_task(orv_ocp.from_dict(t))
+    solver = Solver(task)
+    w, _ = solver.initial_guess()
+    X, U, _, _ = solver.nlp.unpack(w)
+    model = task.model
+    s0 = task.x0[model.index("spool")]
+    assert s0 != 0.0 and np.allclose(U, s0 / model.spool.gain)
+    nlp = solver.nlp
+    p = nlp.parameters(task.x0, np.zeros(task.ocp.nu), *solver.reference_samples())
+    g = np.array(ca.Function("g", [nlp.nlp["x"], nlp.nlp["p"]], [nlp.nlp["g"]])(w, p)).ravel()
+    held = nlp.worst_violation(g)
+    assert held["kind"] == "collocation" and model.state_names[held["row"]].startswith("pressure")
+    # commanded to 0 instead, the spool's own ODE is violated by far more
+    zero = solver.pack(X, np.zeros_like(U), np.repeat(X[:, :-1, None], nlp.layout.degree, axis=2))
+    g0 = np.array(ca.Function("g", [nlp.nlp["x"], nlp.nlp["p"]], [nlp.nlp["g"]])(zero, p)).ravel()
+    worst = nlp.worst_violation(g0)
+    assert model.state_names[worst["row"]] == "spool_velocity"
+    assert worst["violation"] > 10 * held["violation"]
 
 
 def _small(**ocp):

@@ -229,12 +229,7 @@ class MPC:
 
     def _hold(self, x: np.ndarray) -> np.ndarray:
         """The fallback: the control that holds each spool where it is (0 if not finite)."""
-        per = len(self.model.spool.states_per_spool)
-        out = []
-        for j in range(self.model.valve.spools):
-            u = float(self.model.spool.holding_control(float(x[j * per])))
-            out.append(u if np.isfinite(u) else 0.0)
-        return np.array(out)
+        return self.model.holding_controls(x)
 
 
 def _guided(task, weight: float, horizon: float, one_sided: bool = True) -> ca.Function:

@@ -294,6 +294,13 @@ class BundleModel:
         parts += [contraction, velocity][: len(self.load.state_names)]
         return np.array(parts, dtype=float)
 
+    def holding_controls(self, x: np.ndarray) -> np.ndarray:
+        """The controls that keep every spool still where the state ``x`` [SI] has it (the
+        spool model's holding control; 0 where a position is not finite)."""
+        per = len(self.spool.states_per_spool)
+        out = [float(self.spool.holding_control(float(x[j * per]))) for j in range(self.valve.spools)]
+        return np.array([u if np.isfinite(u) else 0.0 for u in out])
+
     def rest_contraction(self, pressure: Sequence[float]) -> float:
         """Contraction [m] at which a mass-spring load is in static equilibrium with the units at
         ``pressure`` [Pa]: sum_k F_k(P_k, x) = F_0 + k x (Newton's method; 0 for other loads)."""
