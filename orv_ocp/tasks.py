@@ -25,6 +25,7 @@ from .objective import TrackingCost
 from .physics.bundle import BundleModel
 from .physics.energy import ENERGY_KEYS
 from .problem import Problem
+from .quantities import describe
 from .reference import Reference, parse_reference, peak
 from .statics import check_reach, flow_warnings, hold, rest_state
 from .transcription import SCHEMES, DirectCollocation, OptimalControlProblem
@@ -119,8 +120,11 @@ def parse_settings(problem: Problem, table: dict | None = None) -> OCPSettings:
         grid = tuple(float(v) for v in rows)
         if len(grid) != intervals + 1 and not sec.has("intervals"):
             intervals = len(grid) - 1
-        DirectCollocation(intervals=intervals, degree=degree, scheme=scheme,
-                          grid=np.array(grid)).time_grid(horizon)
+        try:
+            DirectCollocation(intervals=intervals, degree=degree, scheme=scheme,
+                              grid=np.array(grid)).time_grid(horizon)
+        except ProblemError as exc:         # (the transcription knows no file sections)
+            raise ProblemError(f"[ocp] {exc}") from None
     if not problem.model_has_force:
         raise ProblemError(f"[ocp] objective {objective} needs a load with a force: isometric "
                            f"or mass-spring (got [load] kind = {problem.load.kind!r})")
@@ -256,6 +260,11 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
                                    f"{', '.join(model.state_names)})")
             var = model.states[model.index(name)]
             v = Section("ocp.end", {name: value}).quantity(name, var.dimension)
+            i = model.index(name)
+            if not x_lb[i] <= v <= x_ub[i]:
+                raise ProblemError(f"[ocp] end {name} = {value!r} must lie within the state's bounds, "
+                                   f"{describe(x_lb[i], var.dimension)} to "
+                                   f"{describe(x_ub[i], var.dimension)}")
             rows.append((x[model.index(name)] - v) / var.scale)
             values.append(0.0)
         terminal = ca.Function("terminal", [x], [ca.vertcat(*rows)])

@@ -312,6 +312,25 @@ def test_a_failed_qp_step_holds_the_spool():
     assert ok and np.all(np.isfinite(u))
 
 
+def test_a_qp_step_beyond_its_bounds_is_clipped_and_reported():
+    # a user's 1 N force scale with no rate weight: the Gauss-Newton Hessian is so stiff that
+    # qrqp stops at its iteration limit beyond the bounds (the spool reached 10.3 mm of a 4 mm
+    # stroke at 2.1 m/s of 0.5, reported as success); now the applied spool stays in its travel
+    # and rate, and the run is failed, naming the clipped steps
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_mpc.toml").raw)
+    raw["mpc"] = {"duration": "0.3 s", "rate_weight": 0, "force_scale": "1 N", "reference": {
+        "kind": "steps", "times": ["0 s", "0.1 s"], "values": ["60 N", "220 N"], "rise_time": "0 s"}}
+    problem = orv_ocp.from_dict(raw, source=PROBLEM)
+    run = run_closed_loop(problem)
+    low, high = run.model.valve.travel
+    spool = run.states[run.model.index("spool")]
+    assert low - 1e-12 <= spool.min() and spool.max() <= high + 1e-12
+    assert np.max(np.abs(run.controls)) <= problem.valve.max_spool_rate * (1 + 1e-12)
+    assert not any("beyond its stroke" in w or "faster than" in w for w in run.warnings)
+    assert run.qp_failures > 0 and not run.success
+    assert "the QP's step went beyond its bounds (qrqp at its iteration limit): clipped" in run.status
+
+
 def test_plant_mismatch_and_noise(tmp_path):
     raw = copy.deepcopy(orv_ocp.load(PROBLEM).raw)
     raw["mpc"].update(noise_pressure="2 kPa",
@@ -368,6 +387,21 @@ def test_bad_mpc_input_exit_2(tmp_path):
         'path = "orv_mpc_reference.csv"', f'path = "{PROBLEMS / "orv_mpc_reference.csv"}"'))
     proc = _cli("mpc", str(path), "--out", str(tmp_path / "o"))
     assert proc.returncode == 2 and "[mpc] horizon must be at least 1" in proc.stderr
+
+
+@pytest.mark.parametrize("edit, message", [
+    ({"duration": "0.5 ms"}, r"\[mpc\] duration = 0.0005 s must be a whole number \(at least 1\) of "
+                             r"sample_time = 0.001 s \(got 0.5 samples\)"),
+    ({"duration": "2.5 ms"}, r"got 2.5 samples"),
+    ({"reference": {"kind": "sine", "mean": "300 N", "amplitude": "100 N", "frequency": "1 Hz"}},
+     r"\[mpc\] reference rises above the bundle's static reach of [0-9.]+ N .* from t = "),
+    ({"plant": {"system": "mvs"}}, r"\[mpc.plant\] must keep the system, .* \(got system = 'mvs'\)"),
+])
+def test_mpc_input_the_run_cannot_honour_is_refused(edit, message):
+    raw = copy.deepcopy(orv_ocp.load(PROBLEM).raw)
+    raw["mpc"].update(edit)
+    with pytest.raises(orv_ocp.ProblemError, match=message):
+        run_closed_loop(orv_ocp.from_dict(raw, source=PROBLEM))
 
 
 def test_mvs_closed_loop_tracks():

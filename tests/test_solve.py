@@ -286,6 +286,21 @@ def test_bad_ocp_input_exit_2(tmp_path, edit, key):
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "[ocp]" in proc.stderr
 
 
+@pytest.mark.parametrize("edit, message", [
+    ({"grid": [0.0, 0.5, 1.0, 1.5], "intervals": 3}, r"^\[ocp\] grid must be 4 increasing times from 0 to the horizon "
+                                      r"2 s \(got 0 to 1.5 s\)$"),
+    ({"grid": [0.0, 1.0, 0.5, 2.0], "intervals": 3}, r"\(got 1 then 0.5 s\)$"),
+    ({"grid": [0.0, 2.0], "intervals": 3}, r"\(got 2 values\)$"),
+    ({"end": {"spool": 0.05}}, r"^\[ocp\] end spool = 0.05 must lie within the state's bounds, "
+                               r"-0.002 m to 0.004 m$"),
+])
+def test_ocp_input_no_solve_can_meet_is_refused(edit, message):
+    raw = tomllib.loads((PROBLEMS / "orv_force_tracking.toml").read_text())
+    raw["ocp"].update(edit)
+    with pytest.raises(orv_ocp.ProblemError, match=message):
+        build_task(orv_ocp.from_dict(raw))
+
+
 @pytest.mark.parametrize("script", sorted(p.name for p in (ROOT / "examples").glob("*.py")))
 def test_examples_run_headless(script):
     proc = subprocess.run([sys.executable, str(ROOT / "examples" / script)], capture_output=True,

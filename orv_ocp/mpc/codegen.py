@@ -90,8 +90,9 @@ def vector_doc(model: BundleModel, step: ca.Function, sample_time: float | None 
               "", f"u [{nu}]: the control to apply now, held over (t, t+h] ({controls}).",
               "", f"w_next [{N * nu}]: this step's controls shifted one interval (the last",
               "  repeated), the next call's w; same layout as w.",
-              "", "qp_ok [1]: 1 when the QP gave a finite step; 0 when it did not, and u, w_next then",
-              "  hold the spools where they are (the fallback)."]
+              "", "qp_ok [1]: 1 when the QP gave a finite step within its bounds; 0 when it gave no",
+              "  finite step, and u, w_next then hold the spools where they are (the fallback);",
+              "  -1 when its step went beyond its bounds, and u, w_next are it clipped to them."]
     return "/*\n" + "".join(f" * {line}".rstrip() + "\n" for line in lines) + " */\n"
 
 

@@ -7,9 +7,11 @@ guidance term, warm-started from the previous step's primal and dual solution sh
 sample). The plant may differ from the controller's model (``[mpc.plant]``: dotted
 problem keys, as in a sweep), and pressures may be measured with noise.
 
-A step whose solve fails (the QP gave no finite step; IPOPT did not converge) applies the
-fallback, holding the spool, and is recorded: a run with any such step is reported failed
-(``success`` false, the status names the steps and the solver's status).
+A step whose solve fails is recorded, and a run with any such step is reported failed
+(``success`` false, the status names the steps and the solver's status): the QP gave no finite
+step, or IPOPT did not converge (the fallback, holding the spool, is applied), or the QP's step
+went beyond its bounds (it is applied clipped to them: the applied controls never leave their
+bounds, nor an ideal spool its travel).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from ..reference import Reference, parse_reference, peak
 from ..simulate import bundle_integrator, run_integrator
 from ..sizing import Sizing, sizing
 from ..solve import Solver
-from ..statics import hold, rest_state
+from ..statics import check_reach, hold, rest_state
 from ..sweep import apply
 from ..tasks import build_task, parse_settings
 from ..trajectory import Trajectory
@@ -80,6 +82,10 @@ def parse_mpc(problem: Problem) -> MPCSettings:
         degree=sec.integer("radau_degree", 2, minimum=1, maximum=9),
         newton=sec.integer("newton_iterations", 3, minimum=1, maximum=20),
     )
+    samples = duration / rti.sample_time
+    if round(samples) < 1 or abs(samples - round(samples)) > 1e-9 * max(samples, 1.0):
+        raise ProblemError(f"[mpc] duration = {duration:.6g} s must be a whole number (at least 1) "
+                           f"of sample_time = {rti.sample_time:.6g} s (got {samples:.6g} samples)")
     plant = sec.raw("plant", {})
     if not isinstance(plant, dict):
         raise ProblemError(f"[mpc.plant] must be a table of dotted problem keys (got {plant!r})")
@@ -136,7 +142,7 @@ class ClosedLoop(Trajectory):
             return "ok"
         t, why = self.failed_steps[0]
         return (f"failed: {len(self.failed_steps)} of {len(self.step_times)} steps' solves failed "
-                f"and held the spool (the first at t = {t:.4g} s: {why})")
+                f"(the first at t = {t:.4g} s: {why})")
 
     def to_json(self) -> dict:
         p = self.problem
@@ -168,6 +174,7 @@ class MPC:
         if self.solver not in SOLVERS:
             raise ProblemError(f"solver must be one of 'rti', 'ipopt' (got {self.solver!r})")
         self.model = problem.model()
+        check_reach(self.model, s.reference, s.duration, section="mpc")
         N, h = s.rti.horizon, s.rti.sample_time
         self.horizon_times = h * np.arange(1, N + 1)
         if self.solver == "rti":
@@ -208,9 +215,10 @@ class MPC:
             w = np.zeros(self.settings.rti.horizon * nu) if self.warm is None else self.warm
             u, w_next, ok = self.step_function(x, ref, w)
             self.warm = np.array(w_next).ravel()
-            ok = bool(float(ok))
-            self.last_status = "" if ok else "the QP gave no finite step"
-            return np.array(u).ravel(), ok
+            code = float(ok)
+            self.last_status = {1.0: "", 0.0: "the QP gave no finite step: the spool held"}.get(
+                code, "the QP's step went beyond its bounds (qrqp at its iteration limit): clipped to them")
+            return np.array(u).ravel(), code == 1.0
         nlp = self.nlp_solver.nlp
         rc = np.asarray(self.settings.reference(t + nlp.t_colloc), float)[None]
         rg = ref[None]
@@ -296,7 +304,10 @@ def run_closed_loop(problem: Problem, *, solver: str | None = None,
     plant_problem = from_dict(apply(problem.raw, s.plant), source=problem.source) if s.plant else problem
     plant_model = plant_problem.model()
     if len(plant_model.states) != len(mpc.model.states):
-        raise ProblemError("[mpc.plant] must keep the system, units, spool and load kind")
+        changed = {k: v for k, v in s.plant.items()
+                   if k in ("system", "units", "valve.spool", "load.kind")} or s.plant
+        raise ProblemError(f"[mpc.plant] must keep the system, units, spool and load kind, as the "
+                           f"controller's model has them (got {', '.join(f'{k} = {v!r}' for k, v in changed.items())})")
     step = plant_step(plant_model, s.rti.sample_time)
     rng = np.random.default_rng(s.seed)
     steps = int(round(s.duration / s.rti.sample_time))

@@ -22,9 +22,12 @@ Everything is one CasADi Function of SX pieces, so it code-generates into plain 
 
     mpc_step(x [nx], ref [N], w [N nu]) -> (u [nu], w_next [N nu], qp_ok [1])
 
-``w`` is the warm start (the previous step's shifted controls); ``qp_ok`` is 0 when the QP
-returned no finite step, and the step then falls back to holding the spool (zero velocity for
-an ideal spool, the command that holds the current position for a dynamic one).
+``w`` is the warm start (the previous step's shifted controls); ``qp_ok`` is 1 for a good
+step, 0 when the QP returned no finite step (the step then falls back to holding the spool:
+zero velocity for an ideal spool, the command that holds the current position for a dynamic
+one), -1 when its step went beyond the QP's bounds (qrqp at its iteration limit). The controls
+returned are clipped to their bounds in every case, and an ideal spool's first move to its
+travel.
 """
 
 from __future__ import annotations
@@ -42,6 +45,9 @@ CONDENSING = ("forward", "ad")
 #: The one-sided guidance's switches are smooth over this fraction of their scales.
 MASK_WIDTH = 0.01
 QP_SOLVERS = ("cholesky", "qrqp")
+#: A QP step beyond its bounds by more than this fraction of their span (far above qrqp's own
+#: 1e-8 feasibility tolerance) is a failed QP.
+BOUND_TOLERANCE = 1e-4
 
 
 @dataclass(frozen=True)
@@ -108,17 +114,30 @@ def build_rti_step(model: BundleModel, s: RTISettings) -> ca.Function:
         du = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)["x"]
     else:
         du = _cholesky_or_qp(H, g, A, lba, uba, lbx, ubx, qp)
-    # a usable step: finite data in, finite step out (NaN fails every comparison)
+    # a usable step: finite data in, finite step out (NaN fails every comparison), within
+    # the QP's bounds (qrqp stopped at its iteration limit may return a point beyond them)
     checks = ca.vertcat(du, g, ca.vec(x0))
     finite = ca.mmin(ca.fabs(checks) < 1e12)
+    u_tol = BOUND_TOLERANCE * float(np.max(np.abs(np.r_[u_low, u_high])))
+    beyond = ca.vertcat(lbx - du, du - ubx) - u_tol
+    if A.size1():
+        low, high = model.valve.travel
+        beyond = ca.vertcat(beyond, ca.vertcat(lba - A @ du, A @ du - uba) - BOUND_TOLERANCE * (high - low))
+    within = ca.mmax(ca.vertcat(beyond, -1.0)) <= 0
     u_new = w + du
     # the fallback holds each spool where it is (zero where the spool's position is not finite)
     hold = model.spool.holding_control(s0)
     hold = ca.repmat(ca.if_else(ca.fabs(hold) < 1e12, hold, 0.0), N, 1)
     u_new = ca.if_else(finite, u_new, hold)
+    # whatever the QP did, the controls applied and kept stay within their bounds, and an
+    # ideal spool's first move within its travel
+    u_new = ca.fmin(ca.fmax(u_new, u_low), u_high)
     u0 = u_new[:nu]
+    if A.size1():
+        u0 = ca.fmin(ca.fmax(u0, (low - s0) / s.sample_time), (high - s0) / s.sample_time)
     w_next = ca.vertcat(u_new[nu:], u_new[-nu:])
-    return ca.Function("mpc_step", [x0, ref, w], [u0, w_next, ca.if_else(finite, 1, 0)],
+    ok = ca.if_else(finite, ca.if_else(within, 1, -1), 0)
+    return ca.Function("mpc_step", [x0, ref, w], [u0, w_next, ok],
                        ["x", "ref", "w"], ["u", "w_next", "qp_ok"])
 
 

@@ -58,10 +58,14 @@ class DirectCollocation:
         if self.grid is None:
             return np.linspace(0.0, horizon, self.intervals + 1)
         g = self.grid
-        if (g.ndim != 1 or len(g) != self.intervals + 1 or g[0] != 0.0
-                or not np.isclose(g[-1], horizon) or np.any(np.diff(g) <= 0)):
-            raise ProblemError(f"grid must be {self.intervals + 1} increasing times from 0 to the "
-                               f"horizon {horizon:g} s (got {len(g)} values)")
+        rule = f"grid must be {self.intervals + 1} increasing times from 0 to the horizon {horizon:g} s"
+        if g.ndim != 1 or len(g) != self.intervals + 1:
+            raise ProblemError(f"{rule} (got {g.size} values)")
+        if g[0] != 0.0 or not np.isclose(g[-1], horizon):
+            raise ProblemError(f"{rule} (got {g[0]:g} to {g[-1]:g} s)")
+        if np.any(np.diff(g) <= 0):
+            k = int(np.argmax(np.diff(g) <= 0))
+            raise ProblemError(f"{rule} (got {g[k]:g} then {g[k + 1]:g} s)")
         return g
 
     def transcribe(self, ocp: OptimalControlProblem) -> "CollocationNLP":
