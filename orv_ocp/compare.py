@@ -3,12 +3,13 @@
 Same FAMs, same valve size per port, same reference, same initial state, same objective: the
 problem file is solved once as ``system = "orv"`` and once as ``system = "mvs"`` (and, with
 ``semu``, for a single equivalent motor unit: one FAM with the bundle's total cross-section).
-The MVS starts from the ORV optimum mapped onto its valves (``s_k = s - c_k``, held at the
-stop where that passes the stroke: the openings are saturated there): with crossflow off, ideal
-spools and sharp-edged ports that start is feasible with the ORV's objective. Should that start
-give no verified optimum, the MVS is solved from its own feedforward too; a verified optimum is
-kept before an unverified one, then the lower objective. Every solve goes through the solve
-strategy (:mod:`orv_ocp.strategy`).
+The MVS is solved from two starts: the ORV optimum mapped onto its valves (``s_k = s - c_k``,
+held at the stop where that passes the stroke: the openings are saturated there; with crossflow
+off, ideal spools and sharp-edged ports that start is feasible with the ORV's objective, and on
+min-energy tasks it finds frugal optima the MVS feedforward misses), and its own feedforward (as
+``orv-ocp solve`` of the MVS does, so the comparison's MVS is never worse than a solve of it); a
+verified optimum is kept before an unverified one, then the lower objective. Every solve goes
+through the solve strategy (:mod:`orv_ocp.strategy`).
 """
 
 from __future__ import annotations
@@ -171,8 +172,9 @@ def compare(problem: Problem, *, semu: bool = False, options: dict | None = None
     if orv.stats["return_status"] in SUCCESS:
         attempts["orv"] = solve_verified(mvs_task, solver=mvs_solver, options=options,
                                          guess=orv_to_mvs_guess(orv, mvs_solver))
-    if not attempts or not attempts["orv"].success:
-        attempts["feedforward"] = solve_verified(mvs_task, solver=mvs_solver, options=options)
+    # and always from its own feedforward, as `orv-ocp solve` of the MVS would: the ORV's start
+    # can lead to a worse optimum (a force-tracking MVS at 6.1e-4 against solve's 2.3e-7)
+    attempts["feedforward"] = solve_verified(mvs_task, solver=mvs_solver, options=options)
     # converged and verified first (an unverified optimum exploits the grid, not the plant),
     # then the lowest objective
     ranked = sorted(attempts.items(), key=lambda kv: (kv[1].stats["return_status"] not in SUCCESS,

@@ -66,7 +66,10 @@ def test_mvs_is_never_worse_without_crossflow():
     orv, mvs = result.solutions["orv"], result.solutions["mvs"]
     assert orv.stats["return_status"] == "Solve_Succeeded"
     assert mvs.objective <= orv.objective * (1 + 1e-6)
-    assert result.seeds["mvs"] == "orv"
+    # and the attempt from the ORV's optimum alone is never worse either (the one from the
+    # MVS's feedforward may be lower still, and is then kept)
+    assert result.mvs_attempts["orv"]["objective"] <= orv.objective * (1 + 1e-6)
+    assert mvs.objective <= result.mvs_attempts["orv"]["objective"]
 
 
 def test_compare_cli_runs_the_built_in_problem(tmp_path):
@@ -128,3 +131,22 @@ def test_an_orv_optimum_on_a_refined_grid_seeds_the_mvs():
     assert w.shape == mvs_solver.nlp.lbw.shape
     assert np.all(w >= mvs_solver.nlp.lbw) and np.all(w <= mvs_solver.nlp.ubw)
     assert mvs_solver.solve(guess=w).stats["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+def test_the_compared_mvs_is_no_worse_than_a_solve_of_it():
+    # a new user's 2-unit force-tracking steps: from the ORV's optimum alone the MVS stopped at
+    # an objective of 6.1e-4 (4.5 N rms); `orv-ocp solve` of the MVS, from its feedforward,
+    # verifies at 2.3e-7 (0.07 N). compare solves it from both and keeps the better
+    from orv_ocp.compare import compare
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "mvs_force_tracking.toml").raw)
+    raw["ocp"].update(horizon="1.5 s", intervals=60, reference={
+        "kind": "steps", "times": ["0 s", "0.5 s", "1.0 s"], "values": ["60 N", "200 N", "100 N"],
+        "rise_time": "200 ms"})
+    problem = orv_ocp.from_dict(raw)
+    result = compare(problem)
+    alone = orv_ocp.solve(variant(problem, "mvs"))
+    mvs = result.solutions["mvs"]
+    assert alone.success and mvs.success
+    assert mvs.objective <= alone.objective * (1 + 1e-6)
+    assert set(result.mvs_attempts) == {"orv", "feedforward"}
+    assert result.mvs_attempts["orv"]["objective"] > 100 * mvs.objective   # the ORV's start alone
