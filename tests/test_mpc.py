@@ -331,6 +331,18 @@ def test_a_qp_step_beyond_its_bounds_is_clipped_and_reported():
     assert "the QP's step went beyond its bounds (qrqp at its iteration limit): clipped" in run.status
 
 
+def test_a_loop_that_misses_its_reference_is_warned_about():
+    # every QP solved, yet on this 50 ms step the RTI leaves unit 2 unrecruited: 67 N rms of a
+    # 220 N peak; the shipped orv_mpc (2 %) is warning-free (test above)
+    raw = copy.deepcopy(orv_ocp.load(PROBLEM).raw)
+    raw["mpc"] = {"duration": "0.3 s", "reference": {
+        "kind": "steps", "times": ["0 s", "0.1 s"], "values": ["60 N", "220 N"], "rise_time": "50 ms"}}
+    run = run_closed_loop(orv_ocp.from_dict(raw, source=PROBLEM))
+    assert run.success and run.tracking_rmse > 0.05 * 220.0
+    [miss] = [w for w in run.warnings if w.startswith("the closed loop misses its reference")]
+    assert f"by {run.tracking_rmse:.3g} N rms" in miss and "of its 220 N peak" in miss
+
+
 def test_plant_mismatch_and_noise(tmp_path):
     raw = copy.deepcopy(orv_ocp.load(PROBLEM).raw)
     raw["mpc"].update(noise_pressure="2 kPa",

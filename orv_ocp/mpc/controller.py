@@ -163,6 +163,11 @@ class ClosedLoop(Trajectory):
         }
 
 
+#: The closed loop's rms tracking error, as a fraction of the reference's peak, above which a run
+#: is warned about (the shipped orv_mpc tracks at 2 %).
+TRACKING_WARNING = 0.05
+
+
 class MPC:
     """Receding-horizon force tracking of ``problem`` (its ``[mpc]`` table)."""
 
@@ -340,6 +345,24 @@ def run_closed_loop(problem: Problem, *, solver: str | None = None,
     run.warnings = physical_warnings(run, max_spool_rate=plant_problem.valve.max_spool_rate)
     run.sizing = sizing(run)
     run.warnings += run.sizing.warnings
+    miss = tracking_warning(run)
+    if miss:
+        run.warnings.append(miss)
     return run
+
+
+def tracking_warning(run: ClosedLoop) -> str:
+    """A warning when the closed loop's force misses its reference by more than
+    ``TRACKING_WARNING`` of the reference's peak (rms over the run): the steps' solves may all
+    have succeeded, yet the loop not follow (a unit never recruited, a reference the plant cannot
+    follow); '' otherwise."""
+    error = run.signals["force"][0][1:] - run.force_ref[1:]
+    peak = max(float(np.max(np.abs(run.force_ref))), 1e-12)
+    if run.tracking_rmse <= TRACKING_WARNING * peak:
+        return ""
+    k = int(np.argmax(np.abs(error)))
+    return (f"the closed loop misses its reference by {run.tracking_rmse:.3g} N rms "
+            f"({100 * run.tracking_rmse / peak:.3g} % of its {peak:.4g} N peak; more than "
+            f"{100 * TRACKING_WARNING:g} %), by up to {abs(error[k]):.4g} N at t = {run.t[k + 1]:.4g} s")
 
 
