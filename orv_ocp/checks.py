@@ -67,10 +67,11 @@ class Section:
     def quantity(self, key: str, dimension: str, default: Any = _MISSING, *,
                  rule: Callable[[float], bool] | None = None, rule_text: str = "") -> float:
         """An SI float; ``rule(value)`` must hold, else ``[section] key must be {rule_text}``."""
-        value = to_si(self.raw(key, default), dimension, section=self.name, key=key)
-        if rule is not None and not rule(value):
-            raise ProblemError(
-                f"{self.where(key)} must be {rule_text} (got {describe(value, dimension)})")
+        written = self.raw(key, default)
+        value = to_si(written, dimension, section=self.name, key=key)
+        if rule is not None and not rule(value):      # (the value as the user wrote it)
+            got = repr(written) if isinstance(written, str) else describe(value, dimension)
+            raise ProblemError(f"{self.where(key)} must be {rule_text} (got {got})")
         return value
 
     def positive(self, key: str, dimension: str, default: Any = _MISSING) -> float:

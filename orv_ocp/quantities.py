@@ -165,5 +165,5 @@ def describe(value: float, dimension: str) -> str:
         return f"{math.degrees(value):.4g} deg"
     if dimension == "pressure":
         return f"{value / 1e6:.4g} MPa"
-    unit = DIMENSIONS[dimension][0]
+    unit = DIMENSIONS[dimension][0].replace("**", "^")
     return f"{value:.4g} {unit}".strip()

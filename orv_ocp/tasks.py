@@ -140,7 +140,8 @@ def parse_settings(problem: Problem, table: dict | None = None) -> OCPSettings:
     pmin = sec.quantity("pressure_min", "pressure", None) if sec.has("pressure_min") else None
     pmax = sec.quantity("pressure_max", "pressure", None) if sec.has("pressure_max") else None
     if pmin is not None and pmax is not None and pmin >= pmax:
-        raise ProblemError(f"[ocp] pressure_min must be below pressure_max (got {pmin:g} >= {pmax:g} Pa)")
+        raise ProblemError(f"[ocp] pressure_min must be below pressure_max (got {describe(pmin, 'pressure')} "
+                           f">= {describe(pmax, 'pressure')})")
     solver = sec.raw("solver", {})
     if not isinstance(solver, dict):
         raise ProblemError(f"[ocp] solver must be a table of IPOPT options (got {solver!r})")

@@ -59,10 +59,10 @@ def test_per_unit_fams():
 
 
 @pytest.mark.parametrize("edit, message", [
-    (lambda t: t["fam"].update(braid_angle="60 deg"), "[fam] braid_angle must be from 1 deg to below 54.7 deg (got 60 deg)"),
+    (lambda t: t["fam"].update(braid_angle="60 deg"), "[fam] braid_angle must be from 1 deg to below 54.7 deg (got '60 deg')"),
     (lambda t: t["fam"].update(radius="3 bar"), "[fam] radius must be a length like '4.76 mm' (got '3 bar': its unit is not a length)"),
-    (lambda t: t["fam"].update(length="-2 mm"), "[fam] length must be positive (got -0.002 m)"),
-    (lambda t: t["supply"].update(pressure="0 Pa"), "[supply] pressure must be above tank_pressure (0 MPa) (got 0 MPa)"),
+    (lambda t: t["fam"].update(length="-2 mm"), "[fam] length must be positive (got '-2 mm')"),
+    (lambda t: t["supply"].update(pressure="0 Pa"), "[supply] pressure must be above tank_pressure (0 MPa) (got '0 Pa')"),
     (lambda t: t.update(units=0), "units must be at least 1 (got 0)"),
     (lambda t: t.update(units="two"), "units must be a whole number (got 'two')"),
     (lambda t: t["valve"].update(rated_flow="lots"), "[valve] rated_flow must be a flow like '38 L/min' (got 'lots': not a quantity)"),
@@ -88,9 +88,9 @@ def _chamber(**valve):
 
 
 @pytest.mark.parametrize("make, message", [
-    (lambda: _chamber(radial_clearance="-1 um"), "[valve] radial_clearance must be between 0 and half the port width (0.001 m) (got -1e-06 m)"),
-    (lambda: _chamber(radial_clearance="1.5 mm"), "[valve] radial_clearance must be between 0 and half the port width (0.001 m) (got 0.0015 m)"),
-    (lambda: _chamber(supply_port_width="0 mm"), "[valve] supply_port_width must be positive (got 0 m)"),
+    (lambda: _chamber(radial_clearance="-1 um"), "[valve] radial_clearance must be between 0 and half the port width (0.001 m) (got '-1 um')"),
+    (lambda: _chamber(radial_clearance="1.5 mm"), "[valve] radial_clearance must be between 0 and half the port width (0.001 m) (got '1.5 mm')"),
+    (lambda: _chamber(supply_port_width="0 mm"), "[valve] supply_port_width must be positive (got '0 mm')"),
     (lambda: _chamber(supply_port_width="-1 mm"), "[valve] supply_port_width must be positive"),
     (lambda: _chamber(crossflow=True), '[valve] crossflow is not a key of model = "chamber"'),
     (lambda: _chamber(crossflow_gate="smooth"), '[valve] crossflow_gate is not a key of model = "chamber"'),
