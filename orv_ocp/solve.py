@@ -235,10 +235,11 @@ class Solver:
         nx = Xc.shape[0]
         points = Xc.reshape(nx, N * d)
         Zc = self.task.model.solve_algebraic(points, np.repeat(U, d, axis=1)).reshape(-1, N, d)
-        # an elastic band's slacks are set to the guess's miss (the band rows then hold exactly);
         # a guess from an optimum may sit on a bound within IPOPT's relaxation (1e-8): clip it
-        w = self.nlp.pack(X, U, Xc, Zc, r_grid=self.reference_samples()[1])
-        return np.clip(w, self.nlp.lbw, self.nlp.ubw)
+        # (an elastic band's slacks start at 0: set to the guess's miss, so that the band rows
+        # hold, they cost 015 of the battery its verified optimum and took more iterations on
+        # 3 of 6 elastic cases; benchmarks/README.md "Session l")
+        return np.clip(self.nlp.pack(X, U, Xc, Zc), self.nlp.lbw, self.nlp.ubw)
 
     def solve(self, *, warm_start: dict | None = None, guess: np.ndarray | None = None,
               x0: np.ndarray | None = None, u_prev: np.ndarray | None = None,

@@ -257,17 +257,3 @@ def test_the_worst_violation_is_found_where_the_trajectory_breaks_the_constraint
                                              "violation": pytest.approx(0.15)}
     assert worst(end, np.full(10, 0.2), bump=control_6)["kind"] == "control hold"
 
-
-def test_a_packed_guess_sets_the_elastic_slacks_to_its_miss():
-    # x = u = 0 solves x' = u; the band |x - 0.5| <= 0.1 is missed by 0.4 at every grid point
-    nlp = DirectCollocation(intervals=10, degree=3).transcribe(_band_ocp(100.0))
-    X, U, Xc = np.zeros((1, 11)), np.zeros((1, 10)), np.zeros((1, 10, 3))
-    p = nlp.parameters([0.0], [0.0], np.zeros((1, 10, 3)), np.zeros((1, 10)))
-    g_of = ca.Function("g", [nlp.nlp["x"], nlp.nlp["p"]], [nlp.nlp["g"]])
-    w = nlp.pack(X, U, Xc, r_grid=np.zeros((1, 10)))
-    assert np.allclose(nlp.layout.slacks(w), 0.4)
-    assert nlp.worst_violation(np.array(g_of(w, p)).ravel())["violation"] < 1e-12
-    bare = nlp.pack(X, U, Xc)           # no signal given: slacks 0, the band rows violated
-    assert np.all(nlp.layout.slacks(bare) == 0.0)
-    assert nlp.worst_violation(np.array(g_of(bare, p)).ravel()) == {
-        "kind": "path", "row": 0, "interval": 0, "violation": pytest.approx(0.4)}

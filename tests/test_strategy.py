@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import re
 import sys
 
 import numpy as np
@@ -281,15 +280,9 @@ def test_a_missed_band_the_replay_does_not_confirm_says_so():
         "kind": "steps", "times": [0.0, 0.2], "values": ["60 N", "250 N"], "rise_time": "0.02 s"})
     sol = orv_ocp.solve(orv_ocp.from_dict(raw))
     assert not sol.success and sol.status.startswith("infeasible: the band")
-    # the elastic restart from the feedforward ends at such a trajectory; the one from the
-    # static guess (spools held, the band's slacks at the guess's miss) at one the plant
-    # confirms, which is returned, and says only that the band is missed
-    attempts = {a["attempt"]: a for a in sol.stats["strategy"]["attempts"]}
-    cheat = attempts["elastic band (penalty 10000)"]
-    assert not cheat["replay_passed"] and cheat["status"].endswith("the miss is the collocation's")
-    assert re.search(r"deviates from that trajectory by [0-9.]+ \(scaled, tolerance 0.1\)",
-                     cheat["status"])
-    assert sol.verification["passed"] and "collocation" not in sol.status
+    assert not sol.verification["passed"]
+    assert sol.status.endswith("the miss is the collocation's")
+    assert f"deviates from that trajectory by {sol.verification['max_deviation']:.3g}" in sol.status
 
 
 def _dynamic_spool_task(**ocp):

@@ -286,17 +286,11 @@ class CollocationNLP:
                                rc.transpose(1, 2, 0).ravel(), re.T.ravel()])
 
     def pack(self, X: np.ndarray, U: np.ndarray, Xc: np.ndarray,
-             Zc: np.ndarray | None = None, r_grid: np.ndarray | None = None) -> np.ndarray:
+             Zc: np.ndarray | None = None) -> np.ndarray:
         """Decision vector from SI states at the grid (nx, N+1), controls (nu, N), states
-        at the collocation points (nx, N, d) and algebraic variables there (nz, N, d). An
-        elastic path constraint's slacks: each the amount by which the path misses its bounds
-        at the point, given the signal ``r_grid`` (nr, N) at t_1..t_N (so the guess satisfies
-        the path rows exactly), else 0."""
+        at the collocation points (nx, N, d) and algebraic variables there (nz, N, d)
+        (an elastic path constraint's slacks 0)."""
         o, d, N = self.ocp, self.layout.degree, self.layout.intervals
-        S = None
-        if self.layout.ns and r_grid is not None:
-            h = np.array(o.path.map(N)(X[:, 1:], U, np.asarray(r_grid, float).reshape(-1, N)))
-            S = np.maximum(np.maximum(h - o.path_ub[:, None], o.path_lb[:, None] - h), 0.0)
         xs = o.x_scale[:, None]
         Xc_cols = np.concatenate([Xc[:, :, j] / xs for j in range(d)], axis=0)
         if o.nz:
@@ -306,7 +300,7 @@ class CollocationNLP:
             Zc_cols = np.concatenate([Zc[:, :, j] / zs for j in range(d)], axis=0)
         else:
             Zc_cols = np.zeros((0, N))
-        return self.layout.join(X / xs, U / o.u_scale[:, None], Xc_cols, Zc_cols, S)
+        return self.layout.join(X / xs, U / o.u_scale[:, None], Xc_cols, Zc_cols)
 
     def worst_violation(self, g: np.ndarray) -> dict:
         """Where the constraints ``g`` (the NLP's, scaled, at some point) are violated most:
