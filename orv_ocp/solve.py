@@ -238,7 +238,7 @@ class Solver:
         # a guess from an optimum may sit on a bound within IPOPT's relaxation (1e-8): clip it
         # (an elastic band's slacks start at 0: set to the guess's miss, so that the band rows
         # hold, they cost 015 of the battery its verified optimum and took more iterations on
-        # 3 of 6 elastic cases; benchmarks/README.md "Session l")
+        # 3 of 6 elastic cases; benchmarks/README.md "Run of 2026-12-15 (session l)")
         return np.clip(self.nlp.pack(X, U, Xc, Zc), self.nlp.lbw, self.nlp.ubw)
 
     def solve(self, *, warm_start: dict | None = None, guess: np.ndarray | None = None,
