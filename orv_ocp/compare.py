@@ -173,8 +173,11 @@ def compare(problem: Problem, *, semu: bool = False, options: dict | None = None
         attempts["orv"] = solve_verified(mvs_task, solver=mvs_solver, options=options,
                                          guess=orv_to_mvs_guess(orv, mvs_solver))
     # and always from its own feedforward, as `orv-ocp solve` of the MVS would: the ORV's start
-    # can lead to a worse optimum (a force-tracking MVS at 6.1e-4 against solve's 2.3e-7)
-    attempts["feedforward"] = solve_verified(mvs_task, solver=mvs_solver, options=options)
+    # can lead to a worse optimum (a force-tracking MVS at 6.1e-4 against solve's 2.3e-7); an
+    # unverified first solve above the verified one from the ORV's start is not refined
+    seeded = attempts.get("orv")
+    beat = seeded.objective if seeded is not None and seeded.success else None
+    attempts["feedforward"] = solve_verified(mvs_task, solver=mvs_solver, options=options, beat=beat)
     # converged and verified first (an unverified optimum exploits the grid, not the plant),
     # then the lowest objective
     ranked = sorted(attempts.items(), key=lambda kv: (kv[1].stats["return_status"] not in SUCCESS,

@@ -74,9 +74,14 @@ LOCAL_FRACTION = 0.25
 
 
 def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | None = None,
-                   warm_start: dict | None = None, guess: np.ndarray | None = None) -> Solution:
+                   warm_start: dict | None = None, guess: np.ndarray | None = None,
+                   beat: float | None = None) -> Solution:
     """Solve ``task``; restart and refine as the module docstring says. ``solver``: one already
-    built for ``task`` (it is reused for the first attempt)."""
+    built for ``task`` (it is reused for the first attempt). ``beat``: the objective of a
+    verified optimum of ``task`` found otherwise (compare's other start): a first solve that
+    converges unverified above it is returned as it is, not refined (refining a coarse optimum
+    resolves the transients it cheated on, which costs; on compare_default's MVS its objective
+    rose from 4.46e-4 to 7.26e-4 against the other start's verified 3.86e-4)."""
     solver = solver or Solver(task, options=options)
     log = []
     sol = None
@@ -103,12 +108,15 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
                 break
     sol = _hold_the_band(sol, log, options)
     coarse = sol
+    beaten = (beat is not None and sol.stats["return_status"] in SUCCESS and not sol.success
+              and sol.objective > beat)
+    rounds = 0 if beaten else task.settings.refinements
     for free in (False, True):
         # first where the error is made, the pieces holding the coarse controls; where that
         # does not verify, where the replay deviates, the pieces free (each has its own
         # control), from the coarse optimum again
         latest = coarse
-        for round_ in range(task.settings.refinements):
+        for round_ in range(rounds):
             # refine the latest grid (the refinements accumulate: an optimum that moved its
             # transient elsewhere gets that place refined too); keep the best
             # (a band reported missed is refined too, so that the miss is the plant's)
@@ -127,7 +135,7 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
             latest = _refined(latest, finer, name, log, options)
             if _rank(latest) <= _rank(sol):
                 sol = latest
-    if continued and not sol.success and task.ocp.path is None \
+    if continued and not sol.success and task.ocp.path is None and not beaten \
             and sol.stats["return_status"] in SUCCESS:
         # the continued optimum converged but no refinement verified it: the plain first solve
         # may land in another basin whose transients the grid resolves (a force-tracking task's

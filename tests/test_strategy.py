@@ -374,3 +374,19 @@ def test_pressure_bounds_that_exclude_the_initial_state_are_refused():
     raw["ocp"].update(pressure_max="0.7 MPa", pressure_min="0.1 MPa", initial="rest")
     with pytest.raises(orv_ocp.ProblemError, match=r"pressure_min = 0.1 MPa .* every unit at tank"):
         build_task(orv_ocp.from_dict(raw))
+
+
+def test_a_first_solve_above_a_known_verified_optimum_is_not_refined():
+    # compare_default's MVS from its feedforward: a first solve that converges unverified at
+    # 4.46e-4, which refining turns into a verified 7.26e-4; the MVS from the ORV's optimum
+    # verifies at 3.86e-4. Told so (beat), the strategy stops after the first solve
+    from orv_ocp.compare import variant
+    task = build_task(variant(orv_ocp.load(PROBLEMS / "compare_default.toml"), "mvs"))
+    stopped = solve_verified(task, beat=3.86e-4)
+    assert [a["attempt"] for a in stopped.stats["strategy"]["attempts"]] == ["first"]
+    assert not stopped.success and stopped.status.startswith("unverified")
+    assert stopped.objective > 3.86e-4
+    full = solve_verified(task, beat=1.0)          # a bound it beats: refined as without one
+    names = [a["attempt"] for a in full.stats["strategy"]["attempts"]]
+    assert names[0] == "first" and names[1].startswith("refinement") and full.success
+    assert full.objective > stopped.objective
