@@ -45,9 +45,10 @@ CONDENSING = ("forward", "ad")
 #: The one-sided guidance's switches are smooth over this fraction of their scales.
 MASK_WIDTH = 0.01
 QP_SOLVERS = ("cholesky", "qrqp")
-#: A QP step beyond its bounds by more than this fraction of their span (far above qrqp's own
-#: 1e-8 feasibility tolerance) is a failed QP.
-BOUND_TOLERANCE = 1e-4
+#: A QP step beyond its bounds by more than this fraction of their span is a failed QP (qrqp's
+#: steps on a 2-unit MVS reach 1.5 um beyond a 4 mm travel, 3.6e-4 of it; a badly scaled QP,
+#: millimetres)
+BOUND_TOLERANCE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -61,7 +62,7 @@ class RTISettings:
     sample_time: float = 1e-3
     force_scale: float = 100.0
     rate_weight: float = 1e-4
-    guidance_weight: float = 1.0
+    guidance_weight: float = 3.0
     one_sided: bool = True
     damping: float = 1e-6
     degree: int = 2
@@ -130,11 +131,17 @@ def build_rti_step(model: BundleModel, s: RTISettings) -> ca.Function:
     hold = ca.repmat(ca.if_else(ca.fabs(hold) < 1e12, hold, 0.0), N, 1)
     u_new = ca.if_else(finite, u_new, hold)
     # whatever the QP did, the controls applied and kept stay within their bounds, and an
-    # ideal spool's first move within its travel
+    # ideal spool's planned path within its travel (each move cut where it would leave it)
     u_new = ca.fmin(ca.fmax(u_new, u_low), u_high)
-    u0 = u_new[:nu]
     if A.size1():
-        u0 = ca.fmin(ca.fmax(u0, (low - s0) / s.sample_time), (high - s0) / s.sample_time)
+        moves, pos = [], s0
+        for k in range(N):
+            nxt = ca.fmin(ca.fmax(pos + s.sample_time * u_new[k * nu:(k + 1) * nu], low), high)
+            moves.append((nxt - pos) / s.sample_time)
+            pos = nxt
+        # (a measured spool beyond its travel comes back no faster than its rate bound)
+        u_new = ca.fmin(ca.fmax(ca.vertcat(*moves), u_low), u_high)
+    u0 = u_new[:nu]
     w_next = ca.vertcat(u_new[nu:], u_new[-nu:])
     ok = ca.if_else(finite, ca.if_else(within, 1, -1), 0)
     return ca.Function("mpc_step", [x0, ref, w], [u0, w_next, ok],
