@@ -279,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     cg.add_argument("--no-compile", action="store_true", help="do not build libmpc_step.so")
     cg.add_argument("--cflags", choices=("default", "fast"), default="default",
                     help="gcc flags for libmpc_step.so and the Makefile: default -O2; fast adds "
-                         "-fno-math-errno -funsafe-math-optimizations (about half the time)")
+                         "-fno-math-errno -funsafe-math-optimizations (about a third less time)")
     return parser
 
 

@@ -58,6 +58,13 @@ class Sweep:
         keys = list(self.grid)
         return ["case", *keys, *([] if "system" in keys else ["system"]), *RESULT_COLUMNS]
 
+    @property
+    def fingerprint(self) -> str:
+        """SHA-1 of the base problem's table and the grid (sorted JSON): what the case ids,
+        which name only a case's grid values, leave out."""
+        text = json.dumps({"base": self.base, "grid": self.grid}, sort_keys=True, default=str)
+        return hashlib.sha1(text.encode()).hexdigest()
+
     def problem(self, params: dict):
         """The :class:`~orv_ocp.problem.Problem` of one case (validated, not solved)."""
         return case_problem(self.base, self.base_dir, params)
@@ -177,6 +184,30 @@ def run_case(base: dict, base_dir: str, case: str, params: dict) -> dict:
         row.update(status=f"error: {reason}", success=False)
     row["solve_time_s"] = time.perf_counter() - start
     return row
+
+
+#: Beside results.csv: the fingerprint of the sweep that wrote it (its base problem and grid).
+SWEEP_RECORD = "sweep.json"
+
+
+def _same_sweep(record: Path, sweep: Sweep) -> None:
+    """Refuse to resume a results file another sweep wrote: the case ids name the grid values
+    only, so a changed base problem would otherwise skip every case as done."""
+    if not record.exists():
+        return
+    try:
+        written = json.loads(record.read_text()).get("fingerprint")
+    except (OSError, ValueError, AttributeError):
+        written = None
+    if written != sweep.fingerprint:
+        raise ProblemError(f"{record.parent / 'results.csv'} was written by another sweep (its base "
+                           f"problem or grid differs: fingerprint {str(written)[:12]} against "
+                           f"{sweep.fingerprint[:12]}); choose another --out")
+
+
+def _record(record: Path, sweep: Sweep) -> None:
+    from .results import write_json
+    write_json(record, {"fingerprint": sweep.fingerprint, "grid": sweep.grid})
 
 
 class ResultsFile:
@@ -388,12 +419,15 @@ def run_sweep(sweep: Sweep, out: Path, *, workers: int = 1, scheduler: str | Non
     a bar on a terminal, a line per case otherwise. Nothing is written before the workers (or
     the Dask scheduler) can be had."""
     results = ResultsFile(Path(out) / "results.csv", sweep.columns, resume=resume)
+    if results.done or results.path.exists():
+        _same_sweep(Path(out) / SWEEP_RECORD, sweep)
     todo = [(sweep.base, str(sweep.base_dir), cid, params) for cid, params in sweep.cases()
             if cid not in results.done]
     client = connect(scheduler) if scheduler else None
     report = _Progress(len(todo), list(sweep.grid)) if progress else None
     try:
         results.create()
+        _record(Path(out) / SWEEP_RECORD, sweep)
         stream = _dask(todo, client) if client else _local(todo, workers)
         try:
             for row in stream:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from orv_ocp import sweep
+from orv_ocp.errors import ProblemError
 from orv_ocp.sweep import load_sweep, run_sweep
 
 from conftest import PROBLEMS
@@ -216,6 +217,24 @@ def test_torn_last_row_is_dropped_on_resume(tmp_path):
     results.write_text("".join(lines[:-1]) + lines[-1][: len(lines[-1]) // 2])   # torn write
     run_sweep(sweep, tmp_path / "out", workers=1, progress=False, resume=True)
     assert sorted(r["case"] for r in _rows(results)) == sorted(c for c, _ in sweep.cases())
+
+
+def test_resume_refuses_results_another_sweep_wrote(tmp_path):
+    # the case ids name the grid values only: after an edit of the base problem, --resume would
+    # have skipped every case as done and kept the old rows
+    path = _write_sweep(tmp_path, ['system = ["orv"]'])
+    out = tmp_path / "out"
+    run_sweep(load_sweep(path), out, workers=1, progress=False)
+    before = (out / "results.csv").read_text()
+    run_sweep(load_sweep(path), out, workers=1, progress=False, resume=True)    # the same: fine
+    assert (out / "results.csv").read_text() == before
+    base = tmp_path / "base.toml"
+    base.write_text(base.read_text().replace('amplitude = "100 N"', 'amplitude = "50 N"'))
+    assert 'amplitude = "50 N"' in base.read_text()
+    with pytest.raises(ProblemError, match=r"results.csv was written by another sweep \(its base "
+                                            r"problem or grid differs"):
+        run_sweep(load_sweep(path), out, workers=1, progress=False, resume=True)
+    assert (out / "results.csv").read_text() == before
 
 
 def test_existing_results_need_resume_and_bad_files_exit_2(tmp_path):
