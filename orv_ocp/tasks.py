@@ -282,23 +282,29 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
         alg=model.alg if model.algebraics else None, alg_scale=model.alg_scale,
         z_scale=model.algebraic_scale, z_lb=z_lb, z_ub=z_ub)
     x0 = initial_state(model, s)
-    _check_start(model, s, x0, x_lb, x_ub)
+    _check_start(model, s, x0, (x_lb, x_ub), (z_lb, z_ub))
     return Task(problem, s, model, ocp, x0, energy_scale, flow)
 
 
-def _check_start(model: BundleModel, s: OCPSettings, x0: np.ndarray, lb: np.ndarray,
-                 ub: np.ndarray) -> None:
-    """The initial state within the [ocp] pressure bounds (else the NLP has no feasible point:
-    the ProblemError names the key, its value and the initial state's pressure)."""
+def _check_start(model: BundleModel, s: OCPSettings, x0: np.ndarray, x_bounds: tuple,
+                 z_bounds: tuple) -> None:
+    """The initial state within the [ocp] pressure bounds, the unit pressures and a supply
+    chamber's (held near supply while its ports are closed) alike; else the NLP has no feasible
+    point: the ProblemError names the key, its value and the pressure at the start."""
     start = ("the static state holding F_ref(0)" if s.initial == "reference"
              else "every unit at tank pressure")
-    for i, v in enumerate(model.states):
-        if v.dimension != "pressure" or lb[i] <= x0[i] <= ub[i]:
-            continue
-        key, bound = ("pressure_max", ub[i]) if x0[i] > ub[i] else ("pressure_min", lb[i])
-        raise ProblemError(f"[ocp] {key} = {bound / 1e6:.4g} MPa excludes the initial state: "
-                           f"{start} ([ocp] initial = {s.initial!r}) has {v.name} at "
-                           f"{x0[i] / 1e6:.4g} MPa gauge, and the bounds hold from t = 0")
+    z0 = (model.solve_algebraic(x0[:, None], model.holding_controls(x0)[:, None])[:, 0]
+          if model.algebraics else np.zeros(0))
+    chamber = " (the valve's supply chamber, near supply while its ports are closed)"
+    for variables, values, (lb, ub), what in ((model.states, x0, x_bounds, ""),
+                                              (model.algebraics, z0, z_bounds, chamber)):
+        for i, v in enumerate(variables):
+            if v.dimension != "pressure" or lb[i] <= values[i] <= ub[i]:
+                continue
+            key, bound = ("pressure_max", ub[i]) if values[i] > ub[i] else ("pressure_min", lb[i])
+            raise ProblemError(f"[ocp] {key} = {bound / 1e6:.4g} MPa excludes the initial state: "
+                               f"{start} ([ocp] initial = {s.initial!r}) has {v.name}{what} at "
+                               f"{values[i] / 1e6:.4g} MPa gauge, and the bounds hold from t = 0")
 
 
 def _bounds(variables, s: OCPSettings) -> tuple[np.ndarray, np.ndarray]:

@@ -7,6 +7,7 @@ import os
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -48,7 +49,8 @@ def test_orv_mpc_runs_a_valve_sized_to_it_warning_free(closed_loop):
     # issue 12: the shipped MPC problem meters its valve (the 4 L/min G771) at 10 % of the port
     # width or more; no cavitation, no spool beyond its stroke or rate, no oversized warning
     assert closed_loop.sizing.metering_fraction >= 0.10
-    assert closed_loop.warnings == []
+    # (the step-time warning says how fast this machine ran CasADi's step, nothing of the plant)
+    assert [w for w in closed_loop.warnings if not w.startswith("the controller's step takes")] == []
     assert closed_loop.tracking_rmse < 0.03 * np.max(np.abs(closed_loop.force_ref))
 
 
@@ -115,6 +117,42 @@ def test_c_library_in_the_loop_tracks_as_the_virtual_machine(generated, closed_l
     np.testing.assert_allclose(run.controls, closed_loop.controls, rtol=1e-6, atol=1e-9)
 
 
+def test_the_c_step_returns_where_its_qp_ends_unconverged(tmp_path):
+    # a new user's 2-unit MVS: at these inputs qrqp ends unconverged; CasADi's step takes its
+    # iterate (within the bounds: qp_ok 1), while the C as CasADi writes it failed the whole
+    # call ("Evaluation failed", no outputs). The generated qrqp now returns its iterate too
+    raw = {"name": "mpc_mvs", "system": "mvs", "units": 2, "supply": {"pressure": "0.6 MPa"},
+           "valve": {"preset": "moog_g771", "spool": "ideal"},
+           "load": {"kind": "mass-spring", "mass": "1 kg", "stiffness": "50000 N/m",
+                    "damping": "2000 N s/m"},
+           "mpc": {"duration": "0.4 s", "reference": {
+               "kind": "steps", "times": ["0 s", "0.1 s", "0.25 s"],
+               "values": ["100 N", "200 N", "80 N"], "rise_time": "100 ms"}}}
+    mpc = MPC(orv_ocp.from_dict(raw))
+    inputs = json.loads((Path(__file__).parent / "data" / "mvs_step_qrqp_unconverged.json").read_text())
+    paths = generate(mpc.step_function, inputs, tmp_path, model=mpc.model)
+    assert "orv-ocp: the iterate, whatever its status" in paths["c"].read_text()
+    c_out = ca.external("mpc_step", str(paths["library"]))(inputs["x"], inputs["ref"], inputs["w"])
+    py_out = mpc.step_function(inputs["x"], inputs["ref"], inputs["w"])
+    for c, p in zip(c_out, py_out):
+        np.testing.assert_allclose(np.array(c), np.array(p), rtol=1e-6, atol=1e-9)
+    assert float(py_out[2]) == 1.0
+
+
+def test_flags_that_break_the_c_step_are_refused(tmp_path):
+    # -funsafe-math-optimizations on air_mpc's bundle as an MVS: the library's step at
+    # example.json's inputs says qp_ok 0 where CasADi's says 1; the build says so
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "air_mpc.toml").raw)
+    raw["system"] = "mvs"
+    mpc = MPC(orv_ocp.from_dict(raw, source=PROBLEMS / "air_mpc.toml"))
+    x = mpc.initial_state()
+    inputs = {"x": x, "ref": mpc.settings.reference(mpc.horizon_times), "w": np.zeros(20)}
+    with pytest.raises(orv_ocp.SolveError, match=r"the library built with --cflags fast .* disagrees "
+                                                  r"with CasADi's step .* build it with --cflags default"):
+        generate(mpc.step_function, inputs, tmp_path / "fast", cflags="fast")
+    generate(mpc.step_function, inputs, tmp_path / "default")        # the default flags agree
+
+
 def test_a_nan_measurement_falls_back_in_c(generated):
     mpc = MPC(orv_ocp.load(PROBLEM))
     lib = ca.external("mpc_step", str(generated["library"]))
@@ -133,6 +171,7 @@ def test_fast_flags_keep_the_step(tmp_path, closed_loop):
     paths = generate(mpc.step_function, {"x": closed_loop.states[:, 0], "ref": s.reference(mpc.horizon_times),
                                          "w": w}, tmp_path, cflags="fast")
     assert "-funsafe-math-optimizations" in paths["makefile"].read_text()
+    assert "$(CC) $(CFLAGS) main.c" in paths["makefile"].read_text()     # main: the same flags
     lib = ca.external("mpc_step", str(paths["library"]))
     for k in (0, 250, 500, 900):
         ref = s.reference(closed_loop.t[k] + mpc.horizon_times)
@@ -341,6 +380,21 @@ def test_a_loop_that_misses_its_reference_is_warned_about():
     assert run.success and run.tracking_rmse > 0.05 * 220.0
     [miss] = [w for w in run.warnings if w.startswith("the closed loop misses its reference")]
     assert f"by {run.tracking_rmse:.3g} N rms" in miss and "of its 220 N peak" in miss
+
+
+def test_a_step_slower_than_its_sample_is_warned_about():
+    # the 2-unit MVS's RTI step in CasADi's virtual machine takes over a millisecond: at a
+    # 0.2 ms sample it cannot keep up, and the run says so; the same run at 1 ms sampling here
+    # takes about 1.4 ms too, so only the clearly too short sample is asserted
+    raw = copy.deepcopy(orv_ocp.load(PROBLEM).raw)
+    raw["system"] = "mvs"
+    raw["valve"].pop("crossflow", None)
+    raw["mpc"] = {"duration": "20 ms", "sample_time": "0.1 ms", "reference": {
+        "kind": "sine", "mean": "150 N", "amplitude": "50 N", "frequency": "2 Hz"}}
+    run = run_closed_loop(orv_ocp.from_dict(raw, source=PROBLEM))
+    assert np.median(run.step_times) > 0.1e-3
+    [slow] = [w for w in run.warnings if w.startswith("the controller's step takes")]
+    assert "longer than its 0.1 ms sample: not real-time as run" in slow and "codegen" in slow
 
 
 def test_plant_mismatch_and_noise(tmp_path):

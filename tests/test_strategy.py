@@ -374,6 +374,14 @@ def test_pressure_bounds_that_exclude_the_initial_state_are_refused():
     raw["ocp"].update(pressure_max="0.7 MPa", pressure_min="0.1 MPa", initial="rest")
     with pytest.raises(orv_ocp.ProblemError, match=r"pressure_min = 0.1 MPa .* every unit at tank"):
         build_task(orv_ocp.from_dict(raw))
+    # the bounds hold for the supply chamber's pressure too: 0.5 MPa under a 0.6 MPa supply, on
+    # a task whose units need 0.33 MPa at most, was 3 attempts IPOPT called infeasible
+    raw["ocp"].update(pressure_max="0.5 MPa", initial="reference", reference={
+        "kind": "sine", "mean": "60 N", "amplitude": "20 N", "frequency": "2 Hz"})
+    raw["ocp"].pop("pressure_min")
+    with pytest.raises(orv_ocp.ProblemError, match=r"pressure_max = 0.5 MPa excludes the initial "
+                       r"state: .* has node_pressure \(the valve's supply chamber.*\) at 0.6 MPa"):
+        build_task(orv_ocp.from_dict(raw))
 
 
 def test_a_first_solve_above_a_known_verified_optimum_is_not_refined():

@@ -11,6 +11,7 @@ within 1e-15), keeping IEEE NaN semantics, which the step's finite-data check ne
 
 from __future__ import annotations
 
+import re
 import subprocess
 from pathlib import Path
 
@@ -63,7 +64,7 @@ libmpc_step.so: mpc_step.c mpc_step.h
 \t$(CC) $(CFLAGS) -shared mpc_step.c -o libmpc_step.so -lm
 
 main: main.c mpc_step.c mpc_step.h
-\t$(CC) -O2 main.c mpc_step.c -o main -lm
+\t$(CC) $(CFLAGS) main.c mpc_step.c -o main -lm
 
 clean:
 \trm -f libmpc_step.so main
@@ -109,6 +110,7 @@ def generate(step: ca.Function, inputs: dict, out: Path, *, compile: bool = True
     gen = ca.CodeGenerator("mpc_step.c", {"with_header": True})
     gen.add(step)
     gen.generate(str(out) + "/")
+    _qp_status_kept(out / "mpc_step.c")
     if model is not None:
         header = out / "mpc_step.h"
         text = header.read_text()
@@ -127,7 +129,45 @@ def generate(step: ca.Function, inputs: dict, out: Path, *, compile: bool = True
              "makefile": out / "Makefile", "example": out / "example.json"}
     if compile:
         paths["library"] = build_library(out, cflags)
+        _agrees(paths["library"], example, cflags)
     return paths
+
+
+#: The status return that CasADi writes at the end of the generated qrqp solve.
+_QP_STATUS = re.compile(r"if \(d\.status == QP_SUCCESS\) \{;?\s*return 0;\s*\} else if "
+                        r"\(d\.status == QP_NO_SEARCH_DIR\) \{\s*return 4;\s*\} else \{\s*"
+                        r"return -1;\s*\}")
+
+
+def _qp_status_kept(c_file: Path) -> None:
+    """Make the generated qrqp solve return its iterate whatever its status, as CasADi's own
+    evaluation does with ``error_on_fail`` false: generated as it is, a QP that ends unconverged
+    fails the whole step (``mpc_step`` returns 1, no outputs), where the step's own check
+    (``qp_ok``) is meant to judge the QP's answer and fall back. A source without that block
+    (another CasADi) is an error, not a silent difference."""
+    text = c_file.read_text()
+    if "casadi_qrqp_reset" not in text:
+        return
+    patched, n = _QP_STATUS.subn("/* orv-ocp: the iterate, whatever its status (qp_ok judges it) */\n"
+                                 "  return 0;", text)
+    if n == 0:
+        raise SolveError("the generated QP's status return was not found in mpc_step.c (another "
+                         "CasADi version?): the C step would fail where CasADi's step falls back")
+    write_atomic(c_file, patched)
+
+
+def _agrees(library: Path, example: dict, cflags: str) -> None:
+    """The built library at example.json's inputs gives CasADi's outputs (relative 1e-6),
+    else a SolveError naming the flags: some break the step (``fast`` on an air MVS gave
+    ``qp_ok`` 0 where CasADi gives 1)."""
+    lib = ca.external("mpc_step", str(library))
+    got = lib.call({k: ca.DM(v) for k, v in example["inputs"].items()})
+    for name, want in example["outputs"].items():
+        have = np.array(got[name]).ravel()
+        if not np.allclose(have, want, rtol=1e-6, atol=1e-9):
+            raise SolveError(f"the library built with --cflags {cflags} ({CFLAGS.get(cflags, cflags)}) "
+                             f"disagrees with CasADi's step at example.json's inputs ({name} "
+                             f"{have.tolist()} against {want}): build it with --cflags default")
 
 
 def build_library(folder: Path, cflags: str = "default") -> Path:

@@ -353,6 +353,13 @@ def run_closed_loop(problem: Problem, *, solver: str | None = None,
     miss = tracking_warning(run)
     if miss:
         run.warnings.append(miss)
+    median = float(np.median(run.step_times))
+    if median > s.rti.sample_time:
+        run.warnings.append(
+            f"the controller's step takes {1e3 * median:.3g} ms (median; here in "
+            f"{'CasADi' if mpc.solver == 'rti' else 'IPOPT'}), longer than its "
+            f"{1e3 * s.rti.sample_time:.3g} ms sample: not real-time as run"
+            + (" (orv-ocp codegen builds the step as C)" if mpc.solver == "rti" else ""))
     return run
 
 
