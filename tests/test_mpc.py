@@ -150,6 +150,8 @@ def test_flags_that_break_the_c_step_are_refused(tmp_path):
     with pytest.raises(orv_ocp.SolveError, match=r"the library built with --cflags fast .* disagrees "
                                                   r"with CasADi's step .* build it with --cflags default"):
         generate(mpc.step_function, inputs, tmp_path / "fast", cflags="fast")
+    # (loaded to be checked, the library left the process's floating-point mode alone)
+    assert b"set_fast_math" not in (tmp_path / "fast" / "libmpc_step.so").read_bytes()
     generate(mpc.step_function, inputs, tmp_path / "default")        # the default flags agree
 
 
@@ -171,7 +173,10 @@ def test_fast_flags_keep_the_step(tmp_path, closed_loop):
     paths = generate(mpc.step_function, {"x": closed_loop.states[:, 0], "ref": s.reference(mpc.horizon_times),
                                          "w": w}, tmp_path, cflags="fast")
     assert "-funsafe-math-optimizations" in paths["makefile"].read_text()
-    assert "$(CC) $(CFLAGS) main.c" in paths["makefile"].read_text()     # main: the same flags
+    # compiled with the flags, linked without them: no crtfastmath.o, whose constructor would
+    # turn on flush-to-zero in the loading process (hypothesis's float strategies then refuse)
+    assert "$(CC) -shared mpc_step.o -o libmpc_step.so -lm" in paths["makefile"].read_text()
+    assert b"set_fast_math" not in paths["library"].read_bytes()
     lib = ca.external("mpc_step", str(paths["library"]))
     for k in (0, 250, 500, 900):
         ref = s.reference(closed_loop.t[k] + mpc.horizon_times)

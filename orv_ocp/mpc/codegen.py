@@ -60,14 +60,19 @@ CFLAGS = {"default": "-O2", "fast": "-O2 -fno-math-errno -funsafe-math-optimizat
 MAKEFILE = """CC ?= gcc
 CFLAGS ?= %(cflags)s -fPIC
 
-libmpc_step.so: mpc_step.c mpc_step.h
-\t$(CC) $(CFLAGS) -shared mpc_step.c -o libmpc_step.so -lm
+# compiled with CFLAGS, linked without them: gcc links -ffast-math's and
+# -funsafe-math-optimizations' start-up code (crtfastmath.o) into what it links with them,
+# which sets the processor's flush-to-zero mode for the whole process that loads the library
+libmpc_step.so: mpc_step.o
+\t$(CC) -shared mpc_step.o -o libmpc_step.so -lm
 
-main: main.c mpc_step.c mpc_step.h
-\t$(CC) $(CFLAGS) main.c mpc_step.c -o main -lm
+main: main.o mpc_step.o
+\t$(CC) main.o mpc_step.o -o main -lm
+
+main.o mpc_step.o: mpc_step.h
 
 clean:
-\trm -f libmpc_step.so main
+\trm -f libmpc_step.so main main.o mpc_step.o
 """
 
 
@@ -171,14 +176,18 @@ def _agrees(library: Path, example: dict, cflags: str) -> None:
 
 
 def build_library(folder: Path, cflags: str = "default") -> Path:
-    """gcc CFLAGS -fPIC -shared mpc_step.c -o libmpc_step.so -lm, in ``folder``; ``cflags`` a
+    """gcc CFLAGS -fPIC -c mpc_step.c, then gcc -shared into libmpc_step.so (-lm), in ``folder``; ``cflags`` a
     name in :data:`CFLAGS` or the flags themselves."""
     cc = c_compiler()
     if cc is None:
         raise SolveError("no C compiler (CC, gcc or cc) found to build libmpc_step.so")
     flags = CFLAGS.get(cflags, cflags).split()
-    proc = subprocess.run([cc, *flags, "-fPIC", "-shared", "mpc_step.c", "-o", "libmpc_step.so", "-lm"],
-                          cwd=folder, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise SolveError(f"gcc failed: {proc.stderr.strip().splitlines()[-1] if proc.stderr else proc.returncode}")
+    # compiled with the flags, linked without them (as the Makefile does): linked with
+    # -funsafe-math-optimizations, gcc adds crtfastmath.o, whose constructor turns on
+    # flush-to-zero in every process that loads the library
+    for cmd in ([cc, *flags, "-fPIC", "-c", "mpc_step.c", "-o", "mpc_step.o"],
+                [cc, "-shared", "mpc_step.o", "-o", "libmpc_step.so", "-lm"]):
+        proc = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise SolveError(f"gcc failed: {proc.stderr.strip().splitlines()[-1] if proc.stderr else proc.returncode}")
     return Path(folder) / "libmpc_step.so"
