@@ -419,7 +419,7 @@ def run_sweep(sweep: Sweep, out: Path, *, workers: int = 1, scheduler: str | Non
     a bar on a terminal, a line per case otherwise. Nothing is written before the workers (or
     the Dask scheduler) can be had."""
     results = ResultsFile(Path(out) / "results.csv", sweep.columns, resume=resume)
-    if results.done or results.path.exists():
+    if results.path.exists():
         _same_sweep(Path(out) / SWEEP_RECORD, sweep)
     todo = [(sweep.base, str(sweep.base_dir), cid, params) for cid, params in sweep.cases()
             if cid not in results.done]

@@ -302,9 +302,9 @@ def _check_start(model: BundleModel, s: OCPSettings, x0: np.ndarray, x_bounds: t
             if v.dimension != "pressure" or lb[i] <= values[i] <= ub[i]:
                 continue
             key, bound = ("pressure_max", ub[i]) if values[i] > ub[i] else ("pressure_min", lb[i])
-            raise ProblemError(f"[ocp] {key} = {bound / 1e6:.4g} MPa excludes the initial state: "
-                               f"{start} ([ocp] initial = {s.initial!r}) has {v.name}{what} at "
-                               f"{values[i] / 1e6:.4g} MPa gauge, and the bounds hold from t = 0")
+            raise ProblemError(f"[ocp] {key} = {describe(bound, 'pressure')} excludes the initial "
+                               f"state: {start} ([ocp] initial = {s.initial!r}) has {v.name}{what} "
+                               f"at {describe(values[i], 'pressure')} gauge, and the bounds hold from t = 0")
 
 
 def _bounds(variables, s: OCPSettings) -> tuple[np.ndarray, np.ndarray]:

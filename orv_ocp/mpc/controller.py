@@ -78,7 +78,7 @@ def parse_mpc(problem: Problem) -> MPCSettings:
         sample_time=sec.positive("sample_time", "time", "1 ms"),
         force_scale=sec.positive("force_scale", "force", max(peak(reference, duration), 1.0)),
         rate_weight=sec.nonnegative("rate_weight", "dimensionless", 1e-2),
-        guidance_weight=sec.nonnegative("guidance_weight", "dimensionless", GUIDANCE_WEIGHT),
+        guidance_weight=sec.nonnegative("guidance_weight", "dimensionless", RTISettings.guidance_weight),
         degree=sec.integer("radau_degree", 2, minimum=1, maximum=9),
         newton=sec.integer("newton_iterations", 3, minimum=1, maximum=20),
     )
@@ -162,11 +162,6 @@ class ClosedLoop(Trajectory):
             "parameters": p.parameters(),
         }
 
-
-#: The guidance's default weight: at 1.0 the RTI left unit 2 of orv_mpc's bundle unrecruited on
-#: steps and a 2 Hz sine (rms 39 to 75 N); at 3 it tracks them at 8 to 25 N, orv_mpc itself and
-#: its MVS alike, air_mpc at 1.70 N against 1.54 (benchmarks/README.md "MPC guidance weight")
-GUIDANCE_WEIGHT = RTISettings.guidance_weight
 
 #: The closed loop's rms tracking error, as a fraction of the reference's peak, above which a run
 #: is warned about (the shipped orv_mpc tracks at 2 %).

@@ -62,6 +62,9 @@ class RTISettings:
     sample_time: float = 1e-3
     force_scale: float = 100.0
     rate_weight: float = 1e-4
+    #: at 1 the RTI left unit 2 of orv_mpc's bundle unrecruited on steps and a 2 Hz sine (rms 39
+    #: to 75 N); at 3 it tracks them at 8 to 25 N, orv_mpc itself and its MVS alike, air_mpc at
+    #: 1.70 N against 1.54 (benchmarks/README.md "MPC guidance weight")
     guidance_weight: float = 3.0
     one_sided: bool = True
     damping: float = 1e-6
@@ -119,7 +122,7 @@ def build_rti_step(model: BundleModel, s: RTISettings) -> ca.Function:
     # the QP's bounds (qrqp stopped at its iteration limit may return a point beyond them)
     checks = ca.vertcat(du, g, ca.vec(x0))
     finite = ca.mmin(ca.fabs(checks) < 1e12)
-    u_tol = BOUND_TOLERANCE * float(np.max(np.abs(np.r_[u_low, u_high])))
+    u_tol = BOUND_TOLERANCE * (u_high - u_low)
     beyond = ca.vertcat(lbx - du, du - ubx) - u_tol
     if A.size1():
         low, high = model.valve.travel
