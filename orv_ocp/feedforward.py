@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import SolveError
-from .simulate import bundle_integrator, run_integrator
+from .simulate import bundle_integrator, native_stderr_held, run_integrator
 from .statics import hold, rest_state
 from .tasks import Task
 from .transcription import CollocationNLP
@@ -144,7 +144,9 @@ def _closed_loop(task: Task, times: np.ndarray, targets: np.ndarray, gain: float
                           rtol=1e-4, atol=1e-6, quadratures=False, quiet=True)
     x0, law = task.x0, ca.Function("law", [model.x, r], [_law(task, model.x, r, gain)])
     try:
-        return run_integrator(model, F, x0, targets, np.array(law(x0, targets[:, 0])).ravel())["x"]
+        with native_stderr_held():      # (a failure is handled: the static states)
+            return run_integrator(model, F, x0, targets,
+                                  np.array(law(x0, targets[:, 0])).ravel())["x"]
     except SolveError as exc:
         raise RuntimeError(str(exc)) from None
 

@@ -19,7 +19,8 @@ wrong on problems nobody tuned, and each has its remedy here:
   load compresses rises above supply; one it stretches falls below tank), with a warning
   saying how far they went. Last, the other start (the static-hold trajectory without the
   pressure loop, or the reverse). The first restart that verifies ends them
-  (:func:`_restarts`).
+  (:func:`_restarts`); when none does, the converged one of the lowest objective is the one
+  refined (:func:`_to_refine`).
 * IPOPT converges, but the replay deviates: the optimum uses a transient the grid cannot
   resolve (a unit charged or vented within one interval, a spool's step response, where the
   collocation polynomial is not the plant). Refine the mesh where the error is made: each
@@ -92,6 +93,7 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
     if sol is None:
         sol = solver.solve(warm_start=warm_start, guess=guess)
         log.append(_entry("first", sol))
+    candidates = [sol]
     if sol.stats["return_status"] not in SUCCESS and warm_start is None and guess is None:
         infeasible = sol.stats["return_status"] == "Infeasible_Problem_Detected"
         for name, other, rebuild, after_infeasible in _restarts(task):
@@ -101,13 +103,16 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
                           else dataclasses.replace(task, settings=other))
             retry = Solver(retry_task, options=options).solve()
             log.append(_entry(name, retry))
+            candidates.append(retry)
             infeasible |= retry.stats["return_status"] == "Infeasible_Problem_Detected"
             if _rank(retry) < _rank(sol):
                 sol = retry
             if sol.success:
                 break
-    sol = _hold_the_band(sol, log, options)
-    coarse = sol
+    chosen = _to_refine(sol, candidates)
+    coarse = _hold_the_band(chosen, log, options)
+    if chosen is sol or _rank(coarse) <= _rank(sol):
+        sol = coarse
     beaten = (beat is not None and sol.stats["return_status"] in SUCCESS and not sol.success
               and sol.objective > beat)
     rounds = 0 if beaten else task.settings.refinements
@@ -158,6 +163,20 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
     if stuck:
         sol.warnings.append(stuck)
     return sol
+
+
+def _to_refine(best: Solution, candidates: list[Solution]) -> Solution:
+    """Which of the first solve and its restarts to refine when none verified: the converged
+    one of the lowest objective (the restarts' objectives are of one NLP, up to the pressure
+    bounds: a min-energy band is elastic in each), not the one whose replay deviates least. A
+    coarse optimum's replay deviation says how much refining will move it, not where it ends:
+    on a 4-unit ORV with a 1 L/min valve (battery case 036 tracked), the static guess's optimum
+    (objective 0.066) deviated less than the widened pressures' (0.0056), and refined to a
+    verified 102 N rms where the reference asks for 156 N of amplitude."""
+    if best.success:
+        return best
+    converged = [c for c in candidates if c.stats["return_status"] in SUCCESS]
+    return min(converged, key=lambda c: c.objective) if converged else best
 
 
 def _locally_infeasible(sol: Solution, log: list) -> str:

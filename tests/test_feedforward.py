@@ -67,3 +67,32 @@ def test_a_dynamic_spools_servo_is_slowed_and_its_guess_stops_chattering(rated_f
     res, flips = _guess_findings(task, gain)
     assert flips_full > 30 and flips <= 4
     assert res < res_full / 5
+
+
+def test_what_c_code_prints_is_kept_after_success_and_dropped_after_a_handled_failure(capfd):
+    import os
+
+    from orv_ocp.simulate import native_stderr_held
+
+    import sys
+
+    with native_stderr_held():
+        os.write(2, b"kept\n")
+        print("kept too", file=sys.stderr)
+    with pytest.raises(RuntimeError):
+        with native_stderr_held():
+            os.write(2, b"At t = 0.37, the corrector convergence failed\n")
+            print("dropped", file=sys.stderr)
+            raise RuntimeError("handled by the caller")
+    assert capfd.readouterr().err == "kept\nkept too\n"
+
+
+def test_the_feedforward_loop_that_fails_prints_nothing(capfd):
+    # air_compare's MVS: IDAS fails in the closed loop (the guess falls back to static
+    # states), and used to print its own line on stderr
+    from orv_ocp.compare import variant
+
+    problem = variant(orv_ocp.load(PROBLEMS / "air_compare.toml"), "mvs")
+    task = build_task(problem)
+    feedforward.feedforward_guess(task, task.method().transcribe(task.ocp))
+    assert "corrector" not in capfd.readouterr().err

@@ -235,6 +235,28 @@ def test_a_confirmed_lower_unconverged_attempt_is_a_warning():
     assert _lower_unconverged(Sol, [first, restart]) == ""
 
 
+def test_the_restart_refined_is_the_converged_one_of_lowest_objective():
+    from types import SimpleNamespace as NS
+
+    from orv_ocp.strategy import _rank, _to_refine
+
+    def sol(status, objective, deviation, success=False):
+        return NS(success=success, objective=objective, stats={"return_status": status},
+                  verification={"max_deviation": deviation})
+
+    first = sol("Infeasible_Problem_Detected", 0.0047, 0.5)
+    widened = sol("Solved_To_Acceptable_Level", 0.0056, 0.9)
+    static = sol("Solved_To_Acceptable_Level", 0.0661, 0.2)
+    # the static guess's optimum deviates least, so it ranks first as a result ...
+    assert min([first, widened, static], key=_rank) is static
+    # ... but the one refined is the lower converged optimum, whatever its replay
+    assert _to_refine(static, [first, widened, static]) is widened
+    # a verified best is kept; nothing converged: the best by rank
+    done = sol("Solve_Succeeded", 0.07, 0.01, success=True)
+    assert _to_refine(done, [first, widened, done]) is done
+    assert _to_refine(first, [first]) is first
+
+
 def test_restarts_keep_a_band_elastic_and_widen_pressures_only_after_an_infeasible_nlp():
     from orv_ocp.strategy import BAND_PENALTY, VACUUM_FLOOR, _restarts, _wider_pressures
     from orv_ocp.validity import atmosphere
