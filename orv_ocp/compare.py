@@ -170,13 +170,21 @@ def compare(problem: Problem, *, semu: bool = False, options: dict | None = None
     mvs_solver = Solver(mvs_task, options=options)
     attempts = {}
     if orv.stats["return_status"] in SUCCESS:
-        attempts["orv"] = solve_verified(mvs_task, solver=mvs_solver, options=options,
-                                         guess=orv_to_mvs_guess(orv, mvs_solver))
+        # the MVS nearly copies the ORV's trajectory (its spools stop at their stroke where
+        # the ORV's runs on): IPOPT starts at that copy with a barrier small enough to see the
+        # objective; where it still ends above the ORV or unverified, from a cold start too
+        guess = orv_to_mvs_guess(orv, mvs_solver)
+        seeded = solve_verified(mvs_task, solver=mvs_solver, options=options, guess=guess,
+                                copy=True)
+        attempts["orv"] = seeded
+        if not (seeded.success and seeded.objective <= orv.objective):
+            attempts["orv, cold start"] = solve_verified(mvs_task, solver=mvs_solver,
+                                                         options=options, guess=guess)
     # and always from its own feedforward, as `orv-ocp solve` of the MVS would: the ORV's start
     # can lead to a worse optimum (a force-tracking MVS at 6.1e-4 against solve's 2.3e-7); an
     # unverified first solve above the verified one from the ORV's start is not refined
-    seeded = attempts.get("orv")
-    beat = seeded.objective if seeded is not None and seeded.success else None
+    verified = [a.objective for a in attempts.values() if a.success]
+    beat = min(verified) if verified else None
     attempts["feedforward"] = solve_verified(mvs_task, solver=mvs_solver, options=options, beat=beat)
     # converged and verified first (an unverified optimum exploits the grid, not the plant),
     # then the lowest objective

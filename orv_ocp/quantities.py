@@ -83,7 +83,7 @@ def to_si(value: Any, dimension: str, *, section: str, key: str) -> float:
 @lru_cache(maxsize=1)
 def _memo() -> dict:
     """Conversions pint made before, kept on disk beside the compiled functions
-    (``quantities-<pint version>.json`` in the cache folder of :mod:`orv_ocp.compiled`), so a
+    (``quantities-<MEMO_VERSION>-<pint version>.json`` in the cache folder of :mod:`orv_ocp.compiled`), so a
     run whose strings pint has converted once needs no pint at all (importing it and building
     its registry is about half a second). A missing or unreadable file is an empty memo."""
     try:
@@ -92,6 +92,11 @@ def _memo() -> dict:
         return data if isinstance(data, dict) else {}
     except (OSError, ValueError):
         return {}
+
+
+#: Raised whenever a conversion rule changes, so that no memo of the old rule is read (2:
+#: angular rates such as rpm and deg/s converted to cycles per second).
+MEMO_VERSION = 2
 
 
 def _memo_path() -> Path:
@@ -103,7 +108,7 @@ def _memo_path() -> Path:
         pint_version = version("pint")
     except PackageNotFoundError:
         pint_version = "unknown"
-    return cache_dir() / f"quantities-{pint_version}.json"
+    return cache_dir() / f"quantities-{MEMO_VERSION}-{pint_version}.json"
 
 
 def _remembered(text: str, dimension: str) -> float | None:
@@ -145,7 +150,8 @@ def _pint_to_si(value: str, dimension: str, where: str, unit: str, example: str)
     if not isinstance(q, ureg.Quantity):  # a bare number string: SI
         q = ureg.Quantity(float(q))
     try:
-        if dimension == "frequency" and "radian" in str(q.units):
+        if dimension == "frequency" and "radian" in str(ureg.get_root_units(q.units)[1]):
+            # an angular rate (rad/s, deg/s, rpm, turn/s): one turn, 2 pi rad, is one cycle
             number = float(q.to("radian / second").magnitude) / (2 * math.pi)
         elif dimension in ("angle", "dimensionless"):
             number = float(q.to("radian" if dimension == "angle" else "dimensionless").magnitude)

@@ -51,6 +51,12 @@ WARM_OPTIONS: dict[str, Any] = {
 #: (A cap of 600 iterations on near starts lost three verified battery cases whose refinements
 #: need 630 to 1100: the limit stays IPOPT_DEFAULTS'.)
 NEAR_OPTIONS: dict[str, Any] = {"mu_strategy": "monotone", "mu_init": 1e-5}
+#: A primal guess that is (nearly) a feasible point of this very NLP and near its optimum (another
+#: system's optimum mapped onto this one: compare's ORV optimum as MVS spools): the barrier
+#: starts where the objective is still seen. Force-tracking objectives are 1e-8 to 1e-3, and
+#: from mu = 1e-5 IPOPT left an exact copy of a 1.8e-8 ORV optimum for 1.6e-6 (twice the
+#: energy); from 1e-9 it ends at 3.2e-8 (benchmarks/README.md "compare's MVS from the ORV").
+COPY_OPTIONS: dict[str, Any] = {"mu_strategy": "monotone", "mu_init": 1e-9}
 SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 #: Largest rms of the replay's force error over the reference's peak for a verified optimum
 #: (MODEL.md 6).
@@ -192,9 +198,11 @@ class Solver:
 
     def _solver(self, start: str) -> ca.Function:
         """IPOPT for a ``start``: "cold" (a guess of no NLP's), "warm" (primal and dual of this
-        NLP's optimum: ``WARM_OPTIONS``), "near" (a nearby NLP's optimum: ``NEAR_OPTIONS``)."""
+        NLP's optimum: ``WARM_OPTIONS``), "near" (a nearby NLP's optimum: ``NEAR_OPTIONS``),
+        "copy" (a near-feasible point near this NLP's optimum: ``COPY_OPTIONS``)."""
         if start not in self._solvers:
-            extra = {"cold": {}, "warm": WARM_OPTIONS, "near": NEAR_OPTIONS}[start]
+            extra = {"cold": {}, "warm": WARM_OPTIONS, "near": NEAR_OPTIONS,
+                     "copy": COPY_OPTIONS}[start]
             ipopt = {**self.options, **{k: v for k, v in extra.items() if k not in self._chosen}}
             self._ipopt[start] = ipopt
             # the NLP and its exact derivatives from one interval's (SX, maybe compiled),
@@ -244,13 +252,14 @@ class Solver:
     def solve(self, *, warm_start: dict | None = None, guess: np.ndarray | None = None,
               x0: np.ndarray | None = None, u_prev: np.ndarray | None = None,
               reference: tuple[np.ndarray, np.ndarray] | None = None,
-              verify: bool = True, near: bool = False) -> Solution:
+              verify: bool = True, near: bool = False, copy: bool = False) -> Solution:
         """Solve from the task's initial state (or ``x0``, SI). Start from ``warm_start``
         (:meth:`Solution.warm_start`: primal and dual), or from a primal ``guess`` (a decision
         vector, e.g. ``solver.pack(X, U, Xc)``), or from the feedforward.
         ``u_prev``: the control before t = 0 (for the rate term); ``reference``: F_ref at the
         collocation points (1, N, d) and grid points (1, N) instead of the task's own (MPC).
-        ``near``: the ``guess`` is the optimum of a nearby NLP (``NEAR_OPTIONS``)."""
+        ``near``: the ``guess`` is the optimum of a nearby NLP (``NEAR_OPTIONS``); ``copy``:
+        it is a near-feasible point near this NLP's optimum (``COPY_OPTIONS``)."""
         called = time.perf_counter()
         task, nlp = self.task, self.nlp
         x0 = task.x0 if x0 is None else np.asarray(x0, float)
@@ -265,8 +274,8 @@ class Solver:
         else:
             w0, guess_time = self.initial_guess()
             args = {"x0": w0}
-        start_kind = ("warm" if warm_start is not None else
-                      "near" if near and guess is not None else "cold")
+        start_kind = ("warm" if warm_start is not None else "cold" if guess is None else
+                      "copy" if copy else "near" if near else "cold")
         solver = self._solver(start_kind)
         start = time.perf_counter()
         out = solver(p=p, lbx=nlp.lbw, ubx=nlp.ubw, lbg=nlp.lbg, ubg=nlp.ubg, **args)

@@ -76,9 +76,11 @@ LOCAL_FRACTION = 0.25
 
 def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | None = None,
                    warm_start: dict | None = None, guess: np.ndarray | None = None,
-                   beat: float | None = None) -> Solution:
+                   near: bool = False, copy: bool = False, beat: float | None = None) -> Solution:
     """Solve ``task``; restart and refine as the module docstring says. ``solver``: one already
-    built for ``task`` (it is reused for the first attempt). ``beat``: the objective of a
+    built for ``task`` (it is reused for the first attempt). ``near``: ``guess`` is a nearby
+    NLP's optimum (IPOPT started near it: :data:`~orv_ocp.solve.NEAR_OPTIONS`); ``copy``: a
+    near-feasible point near this NLP's own (:data:`~orv_ocp.solve.COPY_OPTIONS`). ``beat``: the objective of a
     verified optimum of ``task`` found otherwise (compare's other start): a first solve that
     converges unverified above it is returned as it is, not refined (refining a coarse optimum
     resolves the transients it cheated on, which costs; on compare_default's MVS its objective
@@ -91,7 +93,7 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
         sol = _continued(task, solver, log, options)
         continued = sol is not None
     if sol is None:
-        sol = solver.solve(warm_start=warm_start, guess=guess)
+        sol = solver.solve(warm_start=warm_start, guess=guess, near=near, copy=copy)
         log.append(_entry("first", sol))
     candidates = [sol]
     if sol.stats["return_status"] not in SUCCESS and warm_start is None and guess is None:

@@ -55,21 +55,25 @@ def test_orv_trajectory_maps_exactly_onto_the_mvs_without_crossflow():
     np.testing.assert_allclose(fm[2:], fo[1:], rtol=1e-9, atol=1e-6)
 
 
-def test_mvs_is_never_worse_without_crossflow():
-    # ideal spools, crossflow off: the MVS can copy any ORV trajectory, and starts from it
+@pytest.mark.parametrize("horizon", ["1 s", "0.5 s"])
+def test_mvs_is_never_worse_without_crossflow(horizon):
+    # ideal spools, crossflow off: the MVS can nearly copy any ORV trajectory (its spools stop
+    # at their stroke where the ORV's runs on), and starts from it. On 0.5 s the cold start
+    # from the copy ended at 6.2e-5 against the ORV's 3.46e-5: then it starts near the copy
     from orv_ocp.compare import compare
     base = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")
     raw = copy.deepcopy(base.raw)
     raw["valve"].update(SEED_NO_CROSSFLOW)
-    raw["ocp"].update(intervals=40, horizon="1 s")
+    raw["ocp"].update(intervals=40, horizon=horizon)
     result = compare(orv_ocp.from_dict(raw))
     orv, mvs = result.solutions["orv"], result.solutions["mvs"]
     assert orv.stats["return_status"] == "Solve_Succeeded"
-    assert mvs.objective <= orv.objective * (1 + 1e-6)
-    # and the attempt from the ORV's optimum alone is never worse either (the one from the
+    assert mvs.success and mvs.objective <= orv.objective * (1 + 1e-6)
+    # and the attempts from the ORV's optimum are never worse either (the one from the
     # MVS's feedforward may be lower still, and is then kept)
-    assert result.mvs_attempts["orv"]["objective"] <= orv.objective * (1 + 1e-6)
-    assert mvs.objective <= result.mvs_attempts["orv"]["objective"]
+    seeded = min(v["objective"] for k, v in result.mvs_attempts.items() if k.startswith("orv"))
+    assert seeded <= orv.objective * (1 + 1e-6)
+    assert mvs.objective <= seeded
 
 
 def test_compare_cli_runs_the_built_in_problem(tmp_path):

@@ -11,7 +11,9 @@ CASES = [
     ("0.6 MPa", "pressure", 6e5), ("20 psi", "pressure", 137_895.14586336727), ("70 bar", "pressure", 7e6),
     ("38 L/min", "flow", 38e-3 / 60), ("4.76 mm", "length", 4.76e-3), ("10 um", "length", 1e-5),
     ("2 mL", "volume", 2e-6), ("33 deg", "angle", math.radians(33)), ("1 ms", "time", 1e-3),
-    ("200 Hz", "frequency", 200.0), ("2.16 mm/s", "velocity", 2.16e-3), ("50 N", "force", 50.0),
+    ("200 Hz", "frequency", 200.0), ("60 rpm", "frequency", 1.0), ("360 deg/s", "frequency", 1.0),
+    ("1 turn/s", "frequency", 1.0), ("12000 rpm", "frequency", 200.0),
+    ("6.283185307179586 rad/s", "frequency", 1.0), ("2 kHz", "frequency", 2000.0), ("2.16 mm/s", "velocity", 2.16e-3), ("50 N", "force", 50.0),
     ("20 N s/m", "damping", 20.0), ("1e-9 1/Pa", "compressibility", 1e-9),
     ("20 degC", "temperature", 293.15), ("0.3 dm^3/(s*bar)", "conductance", 3e-9), (0.5, "length", 0.5),
 ]
