@@ -57,9 +57,21 @@ def _interrupted(signum, frame):
 
 
 def _out_dir(value: str) -> Path:
+    """An output folder that exists or can be made: checked before any work is done."""
+    if not value.strip():
+        raise argparse.ArgumentTypeError(f"--out must name a folder (got {value!r})")
     path = Path(value)
     if path.exists() and not path.is_dir():
         raise argparse.ArgumentTypeError(f"--out must be a folder (got {value!r}, a file)")
+    ancestor = path
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise argparse.ArgumentTypeError(f"--out must be a folder that can be made (got {value!r}: "
+                                         f"{str(ancestor)!r} is a file)")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"--out must be a folder that can be written (got "
+                                         f"{value!r}: {str(ancestor)!r} is not writable)")
     return path
 
 

@@ -16,7 +16,8 @@ import casadi as ca
 import numpy as np
 
 from .errors import SolveError
-from .simulate import bundle_integrator, native_stderr_held, run_integrator
+from .capture import native_stderr_held
+from .simulate import bundle_integrator, run_integrator
 from .statics import hold, rest_state
 from .tasks import Task
 from .transcription import CollocationNLP

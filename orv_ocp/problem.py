@@ -223,9 +223,12 @@ class Problem:
 def read_toml(path: str | Path, what: str) -> dict:
     """A TOML file's table; ``what`` names it in the one-line error ("problem file 'x.toml'")."""
     try:
-        text = Path(path).read_text()
+        text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise ProblemError(f"{what} cannot be read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise ProblemError(f"{what} must be UTF-8 text (byte {exc.object[exc.start]:#04x} at "
+                           f"offset {exc.start} is not)") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -69,6 +69,9 @@ def to_si(value: Any, dimension: str, *, section: str, key: str) -> float:
             f"(got {value!r})"
         )
     if isinstance(value, str):
+        if "," in value:      # pint drops a comma: "6,0 bar" would be 60 bar
+            raise ProblemError(f"{where} must be a {dimension} like '{example}' with a decimal "
+                               f"point, not a comma (got {value!r})")
         number = _remembered(value.strip(), dimension)
         if number is None:
             number = _pint_to_si(value, dimension, where, unit, example)

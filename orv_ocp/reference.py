@@ -135,14 +135,21 @@ def _read_csv(path_text: str, base: Path | None, section: str) -> Table:
     if not path.is_absolute() and base is not None:
         path = base / path
     try:
-        rows = list(csv.reader(path.read_text().splitlines()))
+        # (a '#' starts a comment, on its own line or after a row)
+        rows = list(csv.reader(line.split("#", 1)[0]
+                               for line in path.read_text(encoding="utf-8").splitlines()))
     except OSError as exc:
         raise ProblemError(f"[{section}] path {path_text!r} cannot be read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise ProblemError(f"[{section}] path {path_text!r} must be UTF-8 text (byte "
+                           f"{exc.object[exc.start]:#04x} at offset {exc.start} is not)") from None
     data, header_seen = [], False
     for i, row in enumerate(rows):
-        if not row or row[0].lstrip().startswith("#"):
+        if not row or not "".join(row).strip():
             continue
         try:
+            if any(cell.strip() for cell in row[2:]):
+                raise ValueError("more than two columns")
             t, f = float(row[0]), float(row[1])
         except (ValueError, IndexError):
             if not data and not header_seen:
@@ -152,8 +159,11 @@ def _read_csv(path_text: str, base: Path | None, section: str) -> Table:
                                f"numbers in s and N (got {','.join(row)!r})") from None
         if not (math.isfinite(t) and math.isfinite(f)):
             raise ProblemError(f"[{section}] {path_text!r} line {i + 1} must be finite")
+        if data and t <= data[-1][0]:
+            raise ProblemError(f"[{section}] {path_text!r} line {i + 1} must have a time after the "
+                               f"row before's {data[-1][0]:g} s (got {t:g} s: times must increase)")
         data.append((t, f))
-    if len(data) < 2 or any(b[0] <= a[0] for a, b in zip(data, data[1:])):
+    if len(data) < 2:
         raise ProblemError(f"[{section}] {path_text!r} must hold at least 2 rows with "
                            "increasing times")
     return Table(tuple(d[0] for d in data), tuple(d[1] for d in data), path_text)

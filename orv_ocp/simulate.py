@@ -9,12 +9,7 @@ optimal controls, runs the feedforward guess and the MPC's plant (:func:`bundle_
 
 from __future__ import annotations
 
-import io
-import os
-import sys
-import tempfile
 import time
-from contextlib import contextmanager, redirect_stderr
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -63,36 +58,6 @@ def bundle_integrator(model: BundleModel, name: str, grid, control, inputs: ca.S
     times = [float(g) for g in np.atleast_1d(grid)]
     t0 = times[0] if len(times) > 1 else 0.0
     return ca.integrator(name, "idas" if nz else "cvodes", dae, t0, times, opts)
-
-
-@contextmanager
-def native_stderr_held():
-    """Hold what is written to stderr while the block runs, by C code (SUNDIALS, on file
-    descriptor 2) or by CasADi (through Python's ``sys.stderr``): written out after a block
-    that returns, dropped after one that raises (a failure the caller handles, such as the
-    feedforward's loop falling back to static states: IDAS reports "the corrector convergence
-    failed" itself, whatever CasADi's options say)."""
-    sys.stderr.flush()
-    python = io.StringIO()
-    with tempfile.TemporaryFile() as native:
-        saved = os.dup(2)
-        os.dup2(native.fileno(), 2)
-        failed = False
-        try:
-            with redirect_stderr(python):
-                yield
-        except BaseException:
-            failed = True
-            raise
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-            if not failed:
-                native.seek(0)
-                text = native.read()
-                while text:
-                    text = text[os.write(2, text):]
-                sys.stderr.write(python.getvalue())
 
 
 def run_integrator(model: BundleModel, F: ca.Function, x0: np.ndarray, inputs: np.ndarray,

@@ -84,7 +84,7 @@ class Sizing:
     def warnings(self) -> list[str]:
         if not self.oversized:
             return []
-        return [f"{OVERSIZED} (it meters at {100 * self.metering_fraction:.2g} % of the port "
+        return [f"{OVERSIZED} (it meters at {_percent(self.metering_fraction)} % of the port "
                 f"width, 95th percentile, below {100 * OVERSIZED_BELOW:g} %; peak flow demand "
                 f"{self.peak_flow * L_PER_MIN:.3g} L/min of {self.full_open_flow * L_PER_MIN:.3g} "
                 f"L/min full open)"]
@@ -167,3 +167,10 @@ def sizing(run: Trajectory) -> Sizing:
                   pressure_drop=model.supply_pressure - model.tank_pressure,
                   metering_fraction=weighted_percentile(metering, weight[partly], 0.95),
                   metering_samples=int(metering.size))
+
+
+def _percent(fraction: float) -> str:
+    """A fraction in percent with the digits that keep it apart from the 5 % limit (4.996 %
+    written as "5" read as no reason for the warning)."""
+    text = f"{100 * fraction:.2g}"
+    return text if float(text) != 100 * OVERSIZED_BELOW else f"{100 * fraction:.4g}"

@@ -19,6 +19,7 @@ import numpy as np
 from .compiled import FunctionCompiler, c_compiler
 from .errors import ProblemError, SolveError
 from .feedforward import feedforward_guess
+from .ipopt_check import check_ipopt_options
 from .physics.energy import ENERGY_KEYS, throttling_loss
 from .problem import Problem, load
 from .simulate import replay
@@ -170,6 +171,8 @@ class Solver:
         self.task = task
         start = time.perf_counter()
         self.nlp = task.method().transcribe(task.ocp)
+        if options:
+            check_ipopt_options(options, where="Solver options:")
         self._chosen = {**task.settings.solver, **(options or {})}     # the user's win
         # the objective measured against its size ([ocp] objective_scale)
         self.options = {**IPOPT_DEFAULTS,
@@ -327,6 +330,9 @@ class Solver:
             sol.sizing = sizing(sol)
             sol.warnings += physical_warnings(sol, max_spool_rate=task.problem.valve.max_spool_rate)
             sol.warnings += sol.sizing.warnings
+        if not verify and ok:   # success is verified success: unreplayed, it is not claimed
+            sol.success = False
+            sol.status = f"not verified (solved with verify=False): {status}"
         if verify:
             sol.verification = verify_by_replay(sol, x0)
             sol.stats["verify_time_s"] = sol.verification.get("time_s", 0.0)
@@ -335,7 +341,11 @@ class Solver:
                 sol.status += (f"; the replay on the problem's own model deviates from that "
                                f"trajectory by {v['max_deviation']:.3g} (scaled, tolerance "
                                f"{v['tolerance']:g}): the miss is the collocation's")
-            if ok and not v["passed"]:
+            if ok and not v["passed"] and "reason" in v:
+                sol.success = False
+                sol.status = (f"unverified: {status}, but the replay on the problem's own model "
+                              f"failed: {v['reason']}")
+            elif ok and not v["passed"]:
                 sol.success = False
                 sol.status = (f"unverified: {status}, but the replay on the problem's own model "
                               f"deviates by {v['max_deviation']:.3g} (scaled, tolerance "

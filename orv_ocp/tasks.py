@@ -21,6 +21,7 @@ import numpy as np
 
 from .checks import Section
 from .errors import ProblemError
+from .ipopt_check import check_ipopt_options
 from .objective import TrackingCost
 from .physics.bundle import BundleModel
 from .physics.energy import ENERGY_KEYS
@@ -145,6 +146,7 @@ def parse_settings(problem: Problem, table: dict | None = None) -> OCPSettings:
     solver = sec.raw("solver", {})
     if not isinstance(solver, dict):
         raise ProblemError(f"[ocp] solver must be a table of IPOPT options (got {solver!r})")
+    check_ipopt_options(solver)
     settings = OCPSettings(
         objective=objective, horizon=horizon, intervals=intervals, degree=degree, scheme=scheme,
         grid=grid, reference=reference, force_scale=force_scale,

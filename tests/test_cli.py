@@ -3,11 +3,13 @@
 import json
 import os
 import signal
+import re
 import subprocess
 import sys
 import time
 
 import pytest
+from pathlib import Path
 
 from conftest import PROBLEMS
 
@@ -172,3 +174,62 @@ def test_every_command_solves_single_threaded_unless_told_otherwise(omp_threads)
 
     assert main([]) == 2                 # (no command: a usage error, after the cap)
     assert os.environ["OMP_NUM_THREADS"] == (omp_threads or "1")
+
+
+def _edited(tmp_path, old: str, new: str, name: str = "edited.toml") -> Path:
+    text = (PROBLEMS / "orv_force_tracking.toml").read_text()
+    assert old in text
+    path = tmp_path / name
+    path.write_text(text.replace(old, new))
+    return path
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ('pressure = "0.6 MPa"', 'pressure = "6,0 bar"', "[supply] pressure must be a pressure like "),
+    ('intervals = 100', 'intervals = 2\ngrid = [0.0, nan, 2.0]', "times must be finite"),
+    ('horizon = "2 s"', 'horizon = "2 s"\nsolver = { max_iter = "abc" }',
+     "[ocp.solver] max_iter = 'abc' is refused by IPOPT (a value of the wrong type for max_iter)"),
+    ('horizon = "2 s"', 'horizon = "2 s"\nsolver = { mu_strategy = "foo" }',
+     '"foo" is not a valid setting for Option: mu_strategy'),
+    ('horizon = "2 s"', 'horizon = "2 s"\nsolver = { linear_solver = "ma27" }',
+     "not available in this IPOPT build"),
+    ('horizon = "2 s"', 'horizon = "2 s"\nsolver = { bogus = 1 }', "IPOPT has no option 'bogus'"),
+])
+def test_bad_values_found_by_new_users_are_one_line_exit_2(tmp_path, old, new, message):
+    proc = run("solve", str(_edited(tmp_path, old, new)), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.count("\n") == 1 and message in proc.stderr, proc.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_file_that_is_not_utf8_is_one_line_exit_2(tmp_path):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(b"# caf\xe9\n" + (PROBLEMS / "orv_force_tracking.toml").read_bytes())
+    proc = run("solve", str(path), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert "must be UTF-8 text (byte 0xe9 at offset 5 is not)" in proc.stderr
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda d: "", "--out must name a folder (got '')"),
+    (lambda d: (d / "afile").write_text("x") and str(d / "afile" / "sub"), "is a file)"),
+])
+def test_an_out_folder_that_cannot_be_made_is_refused_before_the_work(tmp_path, make, message):
+    proc = run("solve", str(PROBLEMS / "orv_force_tracking.toml"), "--out", make(tmp_path))
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and message in proc.stderr
+
+
+@pytest.mark.parametrize("rows, message", [
+    ("t,force\n0,100  # start\n1,150\n", None),                 # a comment after a row
+    ("t,force,extra\n0,100,1\n1,150,2\n", "line 2 must be 't, force' numbers"),
+    ("0,100\n1,150\n1,160\n", "line 3 must have a time after the row before's 1 s"),
+])
+def test_csv_references_take_comments_and_name_the_bad_line(tmp_path, rows, message):
+    from orv_ocp.errors import ProblemError
+    from orv_ocp.reference import _read_csv
+    (tmp_path / "ref.csv").write_text(rows)
+    if message is None:
+        assert _read_csv("ref.csv", tmp_path, "ocp").force == (100.0, 150.0)
+    else:
+        with pytest.raises(ProblemError, match=re.escape(message)):
+            _read_csv("ref.csv", tmp_path, "ocp")

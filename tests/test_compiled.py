@@ -63,7 +63,9 @@ def test_compiled_and_virtual_machine_solves_agree(tmp_path):
     cc = Solver(build_task(problem), compiler=FunctionCompiler(tmp_path)).solve(verify=False)
     assert vm.stats["functions"] == "virtual machine" and cc.stats["functions"] == "compiled"
     assert cc.stats["compile_time_s"] > 0
-    assert vm.success and cc.success
+    assert vm.stats["return_status"] == cc.stats["return_status"] == "Solve_Succeeded"
+    # not replayed: no success claimed
+    assert not vm.success and vm.status.startswith("not verified (solved with verify=False)")
     assert cc.objective == pytest.approx(vm.objective, rel=1e-9)
     assert np.allclose(cc.primal, vm.primal, atol=1e-7)
 

@@ -72,7 +72,7 @@ def test_a_dynamic_spools_servo_is_slowed_and_its_guess_stops_chattering(rated_f
 def test_what_c_code_prints_is_kept_after_success_and_dropped_after_a_handled_failure(capfd):
     import os
 
-    from orv_ocp.simulate import native_stderr_held
+    from orv_ocp.capture import native_stderr_held
 
     import sys
 

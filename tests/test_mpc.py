@@ -460,7 +460,22 @@ def test_bad_mpc_input_exit_2(tmp_path):
     assert proc.returncode == 2 and "[mpc] horizon must be at least 1" in proc.stderr
 
 
+def test_a_one_sample_horizon_and_a_zero_reference_run():
+    # horizon = 1 is allowed: the step's plan has nothing to shift (it failed to build); a
+    # zero reference is no peak: a miss is measured against 1 N (a 0.03 N miss was "3e+12 %")
+    raw = copy.deepcopy(orv_ocp.load(PROBLEM).raw)
+    raw["mpc"] = {"duration": "50 ms", "reference": {
+        "kind": "steps", "times": ["0 s"], "values": ["0 N"]}}
+    run = run_closed_loop(orv_ocp.from_dict(raw, source=PROBLEM))
+    misses = [w for w in run.warnings if w.startswith("the closed loop misses")]
+    assert run.success and all("of its 1 N peak" in w for w in misses)
+    raw["mpc"].update(horizon=1)
+    run = run_closed_loop(orv_ocp.from_dict(raw, source=PROBLEM))
+    assert run.success and len(run.step_times) == 50
+
+
 @pytest.mark.parametrize("edit, message", [
+    ({"seed": -1}, r"\[mpc\] seed must be at least 0 \(got -1\)"),
     ({"duration": "0.5 ms"}, r"\[mpc\] duration = 0.0005 s must be a whole number \(at least 1\) of "
                              r"sample_time = 0.001 s \(got 0.5 samples\)"),
     ({"duration": "2.5 ms"}, r"got 2.5 samples"),

@@ -125,3 +125,8 @@ def test_shipped_compare_and_sweep_meter_at_10_percent_or_more(tmp_path):
                      progress=False).rows()
     assert len(rows) == 4 and all(r["success"] == "True" for r in rows)
     assert all(float(r["metering_fraction"]) >= 0.10 for r in rows)
+
+
+def test_a_metering_fraction_just_below_the_limit_is_not_printed_as_the_limit():
+    from orv_ocp.sizing import _percent
+    assert _percent(0.049956) == "4.996" and _percent(0.0074) == "0.74" and _percent(0.12) == "12"

@@ -1,5 +1,6 @@
 """Optimal control end to end: the shipped problems, warm starts, verification, honest failure."""
 
+import copy
 import dataclasses
 import json
 import os
@@ -306,3 +307,22 @@ def test_examples_run_headless(script):
     proc = subprocess.run([sys.executable, str(ROOT / "examples" / script)], capture_output=True,
                           text=True, env={**os.environ, "MPLBACKEND": "Agg"}, cwd=ROOT)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_a_replay_whose_integrator_fails_says_so_in_the_status(monkeypatch):
+    import importlib
+
+    from orv_ocp.errors import SolveError
+
+    solve_module = importlib.import_module("orv_ocp.solve")     # (orv_ocp.solve: the function)
+
+    def failing(*args, **kwargs):
+        raise SolveError('the integrator failed: IDACalcIC returned "IDA_CONV_FAIL"')
+
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_force_tracking.toml").raw)
+    raw["ocp"].update(horizon="0.4 s", intervals=20, refinements=0)
+    monkeypatch.setattr(solve_module, "replay", failing)
+    sol = Solver(build_task(orv_ocp.from_dict(raw))).solve()
+    assert not sol.success and sol.status.startswith("unverified: Solve_Succeeded, but the replay "
+                                                     "on the problem's own model failed: the "
+                                                     "integrator failed: IDACalcIC")

@@ -31,7 +31,7 @@ from ..problem import Problem, from_dict
 from ..reference import Reference, parse_reference, peak
 from ..simulate import bundle_integrator, run_integrator
 from ..sizing import Sizing, sizing
-from ..solve import Solver
+from ..solve import SUCCESS, Solver
 from ..statics import check_reach, hold, rest_state
 from ..sweep import apply
 from ..tasks import build_task, parse_settings
@@ -92,7 +92,7 @@ def parse_mpc(problem: Problem) -> MPCSettings:
     settings = MPCSettings(duration=duration, rti=rti, reference=reference,
                            solver=sec.choice("solver", SOLVERS, "rti"),
                            noise_pressure=sec.nonnegative("noise_pressure", "pressure", 0.0),
-                           seed=sec.integer("seed", 0), plant=dict(plant))
+                           seed=sec.integer("seed", 0, minimum=0), plant=dict(plant))
     sec.done()
     return settings
 
@@ -231,7 +231,7 @@ class MPC:
         sol = self.nlp_solver.solve(x0=x, reference=(rc, rg), verify=False, u_prev=self.u_prev,
                                     warm_start=self.warm) if finite else None
         self.last_status = sol.stats["return_status"] if sol is not None else "the measured state is not finite"
-        if sol is None or not sol.success:
+        if sol is None or self.last_status not in SUCCESS:     # (a step is never replayed)
             self.warm = None                   # start the next step afresh
             return self._hold(x), False
         self.warm = shift_warm_start(nlp, sol)
@@ -364,7 +364,8 @@ def tracking_warning(run: ClosedLoop) -> str:
     have succeeded, yet the loop not follow (a unit never recruited, a reference the plant cannot
     follow); '' otherwise."""
     error = run.signals["force"][0][1:] - run.force_ref[1:]
-    peak = max(float(np.max(np.abs(run.force_ref))), 1e-12)
+    # (measured against 1 N at least, as the force scale is: a zero reference is no peak)
+    peak = max(float(np.max(np.abs(run.force_ref))), 1.0)
     if run.tracking_rmse <= TRACKING_WARNING * peak:
         return ""
     k = int(np.argmax(np.abs(error)))

@@ -145,7 +145,7 @@ def build_rti_step(model: BundleModel, s: RTISettings) -> ca.Function:
         # (a measured spool beyond its travel comes back no faster than its rate bound)
         u_new = ca.fmin(ca.fmax(ca.vertcat(*moves), u_low), u_high)
     u0 = u_new[:nu]
-    w_next = ca.vertcat(u_new[nu:], u_new[-nu:])
+    w_next = ca.vertcat(*([u_new[nu:]] if N > 1 else []), u_new[-nu:])   # (shifted)
     ok = ca.if_else(finite, ca.if_else(within, 1, -1), 0)
     return ca.Function("mpc_step", [x0, ref, w], [u0, w_next, ok],
                        ["x", "ref", "w"], ["u", "w_next", "qp_ok"])

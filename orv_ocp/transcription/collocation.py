@@ -61,6 +61,9 @@ class DirectCollocation:
         rule = f"grid must be {self.intervals + 1} increasing times from 0 to the horizon {horizon:g} s"
         if g.ndim != 1 or len(g) != self.intervals + 1:
             raise ProblemError(f"{rule} (got {g.size} values)")
+        if not np.all(np.isfinite(g)):
+            k = int(np.argmax(~np.isfinite(g)))
+            raise ProblemError(f"{rule} (got {g[k]:g} at position {k + 1}: times must be finite)")
         if g[0] != 0.0 or not np.isclose(g[-1], horizon):
             raise ProblemError(f"{rule} (got {g[0]:g} to {g[-1]:g} s)")
         if np.any(np.diff(g) <= 0):
