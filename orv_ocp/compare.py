@@ -18,13 +18,14 @@ import copy
 import csv
 import io
 import math
+from pathlib import Path
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import ProblemError
 from .physics.energy import ENERGY_KEYS
-from .problem import Problem, from_dict
+from .problem import Problem, as_problem, from_dict
 from .solve import SUCCESS, Solution, Solver
 from .strategy import on_grid, solve_verified
 from .tasks import build_task
@@ -159,8 +160,10 @@ def _fmt(fmt: str, value) -> str:
     return fmt.format(value)
 
 
-def compare(problem: Problem, *, semu: bool = False, options: dict | None = None) -> Comparison:
-    """Solve ``problem``'s ``[ocp]`` task for the ORV and the MVS (and the SEMU)."""
+def compare(problem: Problem | str | Path, *, semu: bool = False, options: dict | None = None) -> Comparison:
+    """Solve ``problem``'s ``[ocp]`` task (a Problem, or a problem file's path) for the ORV and
+    the MVS (and the SEMU)."""
+    problem = as_problem(problem, "compare")
     if "ocp" not in problem.raw:
         raise ProblemError("[ocp] is required to compare (missing)")
     solutions, seeds = {}, {}

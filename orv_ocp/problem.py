@@ -9,6 +9,8 @@ pressures are gauge and the fluid converts to absolute in its own formulas.
 
 from __future__ import annotations
 
+import os
+
 import copy
 import math
 import tomllib
@@ -237,8 +239,24 @@ def read_toml(path: str | Path, what: str) -> dict:
 
 def load(path: str | Path) -> Problem:
     """Read and validate a problem file. Raises :class:`ProblemError` (one line)."""
+    if isinstance(path, dict):
+        raise TypeError("load takes a problem file's path (got a dict: orv_ocp.from_dict(table) "
+                        "validates a table)")
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"load takes a problem file's path (got {type(path).__name__})")
     path = Path(path)
     return from_dict(read_toml(path, f"problem file {str(path)!r}"), source=path)
+
+
+def as_problem(problem, who: str) -> "Problem":
+    """``problem`` as a :class:`Problem`: itself, or the problem file at that path (loaded);
+    TypeError naming ``who`` for anything else."""
+    if isinstance(problem, Problem):
+        return problem
+    if isinstance(problem, (str, os.PathLike)):
+        return load(problem)
+    raise TypeError(f"{who} takes a Problem (orv_ocp.load(path), orv_ocp.from_dict(table)) or a "
+                    f"problem file's path (got {type(problem).__name__})")
 
 
 def from_dict(table: dict, *, source: Path | None = None) -> Problem:
@@ -246,6 +264,11 @@ def from_dict(table: dict, *, source: Path | None = None) -> Problem:
     ``[ocp]`` and ``[mpc]`` included, whatever the problem is later used for."""
     if not isinstance(table, dict):
         raise ProblemError(f"a problem must be a table (got {table!r})")
+    if source is not None and not isinstance(source, Path):
+        if not isinstance(source, (str, os.PathLike)):
+            raise TypeError(f"from_dict's source must be the path its relative paths resolve "
+                            f"from (got {type(source).__name__})")
+        source = Path(source)
     for key, value in table.items():
         if key not in TOP_LEVEL:
             raise unknown_key("", key, TOP_LEVEL, "table" if isinstance(value, dict) else "key")

@@ -19,7 +19,7 @@ import numpy as np
 from .errors import ProblemError, SolveError
 from .physics.bundle import BundleModel
 from .physics.energy import ENERGY_KEYS
-from .problem import Problem, load
+from .problem import Problem, as_problem
 from .trajectory import Trajectory
 from .validity import physical_warnings
 
@@ -134,8 +134,10 @@ def simulate(problem: Problem | str | Path, *, rtol: float = 1e-8, atol: float =
     ``rtol``/``atol``: the integrator's tolerances on scaled states. ``model``: the model to
     use (default ``problem.model()``, the problem's own valve settings).
     """
-    if not isinstance(problem, Problem):
-        problem = load(problem)
+    problem = as_problem(problem, "simulate")
+    for name, value in (("rtol", rtol), ("atol", atol)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < 1:
+            raise ValueError(f"{name} must be a number between 0 and 1 (got {value!r})")
     spec = problem.simulate
     if spec is None:
         raise ProblemError("[simulate] is required to simulate (missing)")

@@ -21,7 +21,7 @@ from .errors import ProblemError, SolveError
 from .feedforward import feedforward_guess
 from .ipopt_check import check_ipopt_options
 from .physics.energy import ENERGY_KEYS, throttling_loss
-from .problem import Problem, load
+from .problem import Problem, as_problem
 from .simulate import replay
 from .sizing import Sizing, sizing
 from .tasks import Task, build_task
@@ -140,13 +140,37 @@ class Solution(Trajectory):
             "verification": self.verification,
             "sizing": self.sizing.to_json() if self.sizing else None,
             "warnings": list(self.warnings),
-            "parameters": {**p.parameters(), "ocp": _settings_json(s)},
+            "parameters": {**p.parameters(), "ocp": _settings_json(s, self.stats)},
         }
 
 
-def _settings_json(s) -> dict:
+def _shaped(name: str, value, shape: tuple[int, ...], note: str = "") -> np.ndarray:
+    """``value`` as a float array of ``shape``; ValueError naming the argument otherwise."""
+    try:
+        array = np.asarray(value, float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be numbers of shape {shape} (got {type(value).__name__})") from None
+    if array.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}{' ' + note if note else ''} (got "
+                         f"{array.shape})")
+    return array
+
+
+def _given_reference(nlp: CollocationNLP, rc: np.ndarray, rg: np.ndarray,
+                     times: np.ndarray) -> np.ndarray:
+    """F_ref [N] at ``times`` from the samples a solve was given (collocation and grid
+    points), linear between them; t = 0, where none is given, takes the first sample's."""
+    t = np.concatenate([nlp.t_colloc.ravel(), nlp.t_grid[1:]])
+    f = np.concatenate([np.asarray(rc, float)[0].ravel(), np.asarray(rg, float)[0]])
+    order = np.argsort(t, kind="stable")
+    return np.interp(times, t[order], f[order])
+
+
+def _settings_json(s, stats: dict | None = None) -> dict:
     out = {k: v for k, v in vars(s).items() if k != "reference"}
     out["reference"] = {"kind": type(s.reference).__name__.lower(), **vars(s.reference)}
+    if stats and stats.get("reference_given"):       # (the samples are in force_ref)
+        out["reference"] = {"kind": "given", "to": "Solver.solve(reference=...)"}
     return out
 
 
@@ -177,6 +201,9 @@ class Solver:
         # the objective measured against its size ([ocp] objective_scale)
         self.options = {**IPOPT_DEFAULTS,
                         "obj_scaling_factor": 1.0 / task.settings.objective_scale, **self._chosen}
+        if not (compiler is None or isinstance(compiler, (bool, FunctionCompiler))):
+            raise TypeError(f"Solver's compiler must be None, True, False or a FunctionCompiler "
+                            f"(got {type(compiler).__name__})")
         auto = compiler is None
         self.compile_note = ""
         if auto:
@@ -265,15 +292,33 @@ class Solver:
         it is a near-feasible point near this NLP's optimum (``COPY_OPTIONS``)."""
         called = time.perf_counter()
         task, nlp = self.task, self.nlp
-        x0 = task.x0 if x0 is None else np.asarray(x0, float)
-        u_prev = np.zeros(task.ocp.nu) if u_prev is None else np.asarray(u_prev, float)
-        rc, rg = self.reference_samples() if reference is None else reference
+        N, d, nr = nlp.layout.intervals, nlp.layout.degree, task.ocp.r_size
+        x0 = task.x0 if x0 is None else _shaped("x0", x0, (task.ocp.nx,))
+        u_prev = np.zeros(task.ocp.nu) if u_prev is None else _shaped("u_prev", u_prev, (task.ocp.nu,))
+        if reference is None:
+            rc, rg = self.reference_samples()
+        else:
+            if not isinstance(reference, (tuple, list)) or len(reference) != 2:
+                raise ValueError(f"reference must be (F_ref at the collocation points ({nr}, {N}, "
+                                 f"{d}), at the grid points t_1..t_N ({nr}, {N})) (got "
+                                 f"{type(reference).__name__})")
+            rc = _shaped("reference[0]", reference[0], (nr, N, d))
+            rg = _shaped("reference[1]", reference[1], (nr, N))
         p = nlp.parameters(x0, u_prev, rc, rg)
         guess_time = 0.0
         if warm_start is not None:
+            if not isinstance(warm_start, dict) or "x0" not in warm_start:
+                raise ValueError("warm_start must be a Solution's warm_start() of this Solver's "
+                                 f"NLP (got {type(warm_start).__name__})")
             args = {k: v for k, v in warm_start.items() if v is not None}
+            for key, size in (("x0", len(nlp.lbw)), ("lam_x0", len(nlp.lbw)),
+                              ("lam_g0", len(nlp.lbg))):
+                if key in args:
+                    args[key] = _shaped(f"warm_start[{key!r}]", args[key], (size,),
+                                        note="of an NLP with this Solver's grid")
         elif guess is not None:
-            args = {"x0": np.asarray(guess, float)}
+            args = {"x0": _shaped("guess", guess, (len(nlp.lbw),), note="(this NLP's decision "
+                                                                         "vector: Solver.pack)")}
         else:
             w0, guess_time = self.initial_guess()
             args = {"x0": w0}
@@ -284,8 +329,18 @@ class Solver:
         out = solver(p=p, lbx=nlp.lbw, ubx=nlp.ubw, lbg=nlp.lbg, ubg=nlp.ubg, **args)
         wall = time.perf_counter() - start
         st = solver.stats()
-        sol = self._solution(out, st, p, x0, wall, guess_time, verify)
+        sol = self._solution(out, st, p, x0, wall, guess_time, verify,
+                             given=None if reference is None else (rc, rg))
         sol.stats.update(start=start_kind, options=self._ipopt[start_kind])
+        if reference is not None:
+            sol.stats["reference_given"] = True
+        lo, hi = task.ocp.x_lb, task.ocp.x_ub
+        outside = np.flatnonzero((x0 < lo) | (x0 > hi))
+        if outside.size:     # (an MPC's measured state may be; the NLP cannot hold it)
+            k = int(outside[0])
+            sol.warnings.append(f"the initial state x0[{k}] ({task.model.states[k].name}) = "
+                                f"{x0[k]:.6g} lies outside its bounds {lo[k]:.6g} to {hi[k]:.6g} "
+                                f"(SI): no trajectory of this NLP starts there")
         total = time.perf_counter() - called
         if self._built_unreported:
             total += self.build_time
@@ -293,7 +348,7 @@ class Solver:
         sol.stats["total_time_s"] = total
         return sol
 
-    def _solution(self, out, st, p, x0, wall, guess_time, verify) -> Solution:
+    def _solution(self, out, st, p, x0, wall, guess_time, verify, given=None) -> Solution:
         task, nlp = self.task, self.nlp
         model = task.model
         w = np.array(out["x"]).ravel()
@@ -317,7 +372,8 @@ class Solver:
                        task=task, nlp=nlp, status=status, success=ok,
                        objective=float(out["f"]), stats=stats, primal=w,
                        dual_x=np.array(out["lam_x"]).ravel(), dual_g=np.array(out["lam_g"]).ravel(),
-                       force_ref=task.reference_at(times),
+                       force_ref=(task.reference_at(times) if given is None
+                                  else _given_reference(nlp, *given, times)),
                        tracking_rmse=float(np.sqrt(max(terms[0], 0.0))), controls_grid=U)
         sol.warnings += task.warnings      # the task's own (a failed solve needs them most)
         if not ok:      # where IPOPT stopped short of the model's own equations
@@ -452,6 +508,5 @@ def solve(problem: Problem | str | Path, *, warm_start: dict | None = None,
     :class:`~orv_ocp.tasks.OCPSettings` instead of the file's ``[ocp]``."""
     from .strategy import solve_verified
 
-    if not isinstance(problem, Problem):
-        problem = load(problem)
+    problem = as_problem(problem, "solve")
     return solve_verified(build_task(problem, settings), options=options, warm_start=warm_start)

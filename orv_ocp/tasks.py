@@ -218,6 +218,9 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
     seed crossflow gate); only a sharp-edged seed valve gets the NLP's smoothing (the ``[ocp]``
     keys crossflow_gate, crossflow_width, opening_smoothing), and its replay then tells
     whether the optimum holds without it."""
+    if not isinstance(problem, Problem):
+        raise TypeError(f"build_task takes a Problem (orv_ocp.load(path), orv_ocp.from_dict(table)) "
+                        f"(got {type(problem).__name__})")
     s = settings or parse_settings(problem)
     overrides = problem.valve.widened(s.widen)
     if not problem.smoothing_free:

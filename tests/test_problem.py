@@ -276,3 +276,23 @@ def test_solver_takes_a_problem_or_says_what_it_takes():
     with pytest.raises(TypeError, match=r"Solver takes a Problem \(orv_ocp.load\(path\)\) or a "
                                         r"Task \(orv_ocp.tasks.build_task\(problem\)\) \(got str\)"):
         orv_ocp.Solver("problems/orv_force_tracking.toml")
+
+
+def test_api_calls_with_the_wrong_types_name_what_they_take(tmp_path):
+    from orv_ocp.compare import compare
+    from orv_ocp.tasks import build_task
+
+    table = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml").raw
+    takes = r"takes a Problem \(orv_ocp.load\(path\), orv_ocp.from_dict\(table\)\)"
+    for call, name in ((orv_ocp.solve, "solve"), (orv_ocp.simulate, "simulate"),
+                       (compare, "compare"), (build_task, "build_task")):
+        with pytest.raises(TypeError, match=rf"^{name} {takes}.*\(got dict\)$"):
+            call(table)
+    with pytest.raises(TypeError, match=r"load takes a problem file's path \(got a dict"):
+        orv_ocp.load(table)
+    with pytest.raises(TypeError, match=r"compiler must be None, True, False or a FunctionCompiler"):
+        orv_ocp.Solver(orv_ocp.from_dict(table), compiler="yes")
+    with pytest.raises(ValueError, match=r"rtol must be a number between 0 and 1 \(got 'x'\)"):
+        orv_ocp.simulate(PROBLEMS / "figure2.toml", rtol="x")
+    # a path in a string is a source as a Path is
+    assert orv_ocp.from_dict(table, source=str(tmp_path / "x.toml")).source == tmp_path / "x.toml"

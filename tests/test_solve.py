@@ -326,3 +326,32 @@ def test_a_replay_whose_integrator_fails_says_so_in_the_status(monkeypatch):
     assert not sol.success and sol.status.startswith("unverified: Solve_Succeeded, but the replay "
                                                      "on the problem's own model failed: the "
                                                      "integrator failed: IDACalcIC")
+
+
+def test_solve_arguments_are_checked_and_a_given_reference_is_the_one_reported():
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_force_tracking.toml").raw)
+    raw["ocp"].update(horizon="0.4 s", intervals=20, refinements=0)
+    solver = Solver(build_task(orv_ocp.from_dict(raw)))
+    x0, (rc, rg) = solver.task.x0, solver.reference_samples()
+    nx, nw = len(x0), len(solver.nlp.lbw)
+    for kwargs, message in [
+        ({"x0": x0[:3]}, rf"x0 must have shape \({nx},\) \(got \(3,\)\)"),
+        ({"u_prev": np.zeros(3)}, r"u_prev must have shape \(1,\) \(got \(3,\)\)"),
+        ({"guess": np.zeros(3)}, rf"guess must have shape \({nw},\) \(this NLP's decision vector"),
+        ({"reference": (rc[0].T, rg)}, r"reference\[0\] must have shape \(1, 20, 3\) \(got \(3, 20\)\)"),
+        ({"warm_start": {"x0": np.zeros(nw + 5)}}, r"warm_start\['x0'\] must have shape"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            solver.solve(**kwargs)
+    # a reference given to the solve (MPC's route) is the one the result carries
+    shifted = (rc - 20.0, rg - 20.0)
+    sol = solver.solve(reference=shifted)
+    ref_at_grid = sol.force_ref[np.isin(sol.t, solver.nlp.t_grid[1:])]
+    np.testing.assert_allclose(ref_at_grid, rg[0] - 20.0, rtol=0, atol=1e-9)
+    assert sol.to_json()["parameters"]["ocp"]["reference"]["kind"] == "given"
+    # an initial state beyond the bounds is said, not only left to IPOPT's infeasibility
+    far = x0.copy()
+    far[solver.task.model.index("contraction")] = 0.1
+    sol = solver.solve(x0=far, verify=False)
+    assert any(w.startswith("the initial state x0[") and "(contraction) = 0.1 lies outside its "
+               "bounds" in w for w in sol.warnings)

@@ -27,7 +27,7 @@ from ..checks import Section
 from ..errors import ProblemError
 from ..physics.bundle import BundleModel
 from ..physics.energy import ENERGY_KEYS
-from ..problem import Problem, from_dict
+from ..problem import Problem, as_problem, from_dict
 from ..reference import Reference, parse_reference, peak
 from ..simulate import bundle_integrator, run_integrator
 from ..sizing import Sizing, sizing
@@ -173,7 +173,7 @@ class MPC:
 
     def __init__(self, problem: Problem, settings: MPCSettings | None = None, *,
                  solver: str | None = None):
-        self.problem = problem
+        self.problem = problem = as_problem(problem, "MPC")
         self.settings = s = settings or parse_mpc(problem)
         self.solver = solver or s.solver
         if self.solver not in SOLVERS:
@@ -302,6 +302,7 @@ def run_closed_loop(problem: Problem, *, solver: str | None = None,
                     step_function: ca.Function | None = None) -> ClosedLoop:
     """Simulate the MPC against the plant for ``[mpc] duration``; ``step_function`` replaces
     the RTI step (e.g. ``casadi.external`` of its generated library)."""
+    problem = as_problem(problem, "run_closed_loop")
     mpc = MPC(problem, settings, solver=solver)
     if step_function is not None:
         mpc.step_function = step_function
