@@ -13,6 +13,7 @@ command, and pressures. E_scale = P_s * sum_k V_k(0), the energy to fill the bun
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -27,7 +28,7 @@ from .physics.bundle import BundleModel
 from .physics.energy import ENERGY_KEYS
 from .problem import Problem
 from .quantities import describe
-from .reference import Reference, parse_reference, peak
+from .reference import Reference, Sine, Steps, Table, parse_reference, peak
 from .statics import check_reach, flow_warnings, hold, rest_state
 from .transcription import SCHEMES, DirectCollocation, OptimalControlProblem
 
@@ -174,6 +175,64 @@ def parse_settings(problem: Problem, table: dict | None = None) -> OCPSettings:
     return settings
 
 
+#: Settings a script may set by ``dataclasses.replace``, with the rule each must meet (the
+#: file route's rules; :func:`check_settings`).
+_POSITIVE = ("horizon", "force_scale", "tolerance", "command_bound", "crossflow_width",
+             "verify_tolerance", "objective_scale")
+_NONNEGATIVE = ("energy_weight", "rate_weight", "band_penalty")
+_CHOICES = {"objective": OBJECTIVES, "scheme": SCHEMES, "initial": ("reference", "rest"),
+            "crossflow_gate": ("smooth", "exact")}
+
+
+def check_settings(s: OCPSettings, problem: Problem) -> None:
+    """ProblemError naming the first setting of ``s`` that breaks its ``[ocp]`` rule: the
+    route of settings made in a script (``dataclasses.replace(problem.ocp, ...)``), which no
+    file parser saw."""
+    def refuse(key: str, value, rule: str):
+        raise ProblemError(f"[ocp] {key} must be {rule} (got {value!r})")
+
+    def number(key: str) -> float:
+        value = getattr(s, key)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            refuse(key, value, "a finite number in SI units")
+        return float(value)
+
+    for key in _POSITIVE:
+        if number(key) <= 0:
+            refuse(key, getattr(s, key), "positive")
+    for key in _NONNEGATIVE:
+        if number(key) < 0:
+            refuse(key, getattr(s, key), "zero or positive")
+    for key, options in _CHOICES.items():
+        if getattr(s, key) not in options:
+            refuse(key, getattr(s, key), "one of " + ", ".join(map(repr, options)))
+    for key, low, high in (("intervals", 1, 100_000), ("degree", 1, 9), ("refinements", 0, 6)):
+        value = getattr(s, key)
+        if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+            refuse(key, value, f"a whole number from {low} to {high}")
+    if not 0 <= number("opening_smoothing") <= 0.25 * problem.valve.port_width:
+        refuse("opening_smoothing", s.opening_smoothing, "between 0 and a quarter of [valve] port_width")
+    if not 1.0 <= number("continuation") <= 1e4:
+        refuse("continuation", s.continuation, "between 1 and 1e4")
+    for key in ("pressure_min", "pressure_max"):
+        if getattr(s, key) is not None:
+            number(key)
+    if s.pressure_min is not None and s.pressure_max is not None and s.pressure_min >= s.pressure_max:
+        refuse("pressure_min", s.pressure_min, f"below pressure_max ({s.pressure_max!r})")
+    if not isinstance(s.reference, (Sine, Steps, Table)):
+        refuse("reference", s.reference, "a reference (orv_ocp.reference: Sine, Steps or Table)")
+    if isinstance(s.reference, Table) and s.reference.t[-1] < s.horizon * (1.0 - 1e-9):
+        refuse("horizon", s.horizon, f"within the CSV reference, which ends at t = {s.reference.t[-1]:g} s")
+    for key in ("feedforward", "compile"):
+        if not isinstance(getattr(s, key), bool):
+            refuse(key, getattr(s, key), "true or false")
+    if not isinstance(s.end, dict):
+        refuse("end", s.end, "a table of state names to values")
+    if not isinstance(s.solver, dict):
+        refuse("solver", s.solver, "a table of IPOPT options")
+    check_ipopt_options(s.solver)
+
+
 @dataclass
 class Task:
     """A problem's OCP, ready to transcribe: the model (with the NLP's crossflow gate), the
@@ -221,6 +280,11 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
     if not isinstance(problem, Problem):
         raise TypeError(f"build_task takes a Problem (orv_ocp.load(path), orv_ocp.from_dict(table)) "
                         f"(got {type(problem).__name__})")
+    if settings is not None and not isinstance(settings, OCPSettings):
+        raise TypeError(f"build_task's settings must be an OCPSettings (problem.ocp, or "
+                        f"dataclasses.replace of it) (got {type(settings).__name__})")
+    if settings is not None:
+        check_settings(settings, problem)
     s = settings or parse_settings(problem)
     overrides = problem.valve.widened(s.widen)
     if not problem.smoothing_free:

@@ -296,3 +296,24 @@ def test_api_calls_with_the_wrong_types_name_what_they_take(tmp_path):
         orv_ocp.simulate(PROBLEMS / "figure2.toml", rtol="x")
     # a path in a string is a source as a Path is
     assert orv_ocp.from_dict(table, source=str(tmp_path / "x.toml")).source == tmp_path / "x.toml"
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"horizon": -1.0}, r"\[ocp\] horizon must be positive \(got -1.0\)"),
+    ({"horizon": "1 s"}, r"\[ocp\] horizon must be a finite number in SI units \(got '1 s'\)"),
+    ({"objective": "min energy"}, r"\[ocp\] objective must be one of 'force-tracking', 'min-energy'"),
+    ({"initial": "bogus"}, r"\[ocp\] initial must be one of 'reference', 'rest'"),
+    ({"energy_weight": -5.0}, r"\[ocp\] energy_weight must be zero or positive"),
+    ({"reference": {"kind": "sine"}}, r"\[ocp\] reference must be a reference"),
+    ({"solver": {"mu_strategy": "foo"}}, r"\[ocp.solver\] mu_strategy = 'foo' is refused by IPOPT"),
+])
+def test_settings_changed_in_a_script_meet_the_files_rules(change, message):
+    import dataclasses
+
+    from orv_ocp.tasks import build_task
+
+    problem = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")
+    with pytest.raises(orv_ocp.ProblemError, match=message):
+        build_task(problem, dataclasses.replace(problem.ocp, **change))
+    with pytest.raises(TypeError, match=r"settings must be an OCPSettings"):
+        build_task(problem, {"horizon": 1.0})
