@@ -49,7 +49,11 @@ def bundle_integrator(model: BundleModel, name: str, grid, control, inputs: ca.S
         dae["z"] = za
         dae["alg"] = model.alg(x, y, u) / ca.DM(model.alg_scale)
     if quadratures:
-        dae["quad"] = model.signals(x=x, z=y, u=u)["power"]
+        # the energy books, then the one-sided integrals of WORK_BOOKS (error-controlled too:
+        # a trapezoid over the output samples made them depend on how many were asked for)
+        sig = model.signals(x=x, z=y, u=u)
+        dae["quad"] = ca.vertcat(sig["power"], ca.fmax(sig["load_power"], 0.0),
+                                 ca.fmax(sig["power_supply"], 0.0), ca.fmax(-sig["power_supply"], 0.0))
     opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_steps, "max_order": 2}
     if quadratures:
         opts["quad_err_con"] = True
@@ -58,6 +62,13 @@ def bundle_integrator(model: BundleModel, name: str, grid, control, inputs: ca.S
     times = [float(g) for g in np.atleast_1d(grid)]
     t0 = times[0] if len(times) > 1 else 0.0
     return ca.integrator(name, "idas" if nz else "cvodes", dae, t0, times, opts)
+
+
+#: A simulation is integrated on at least this many evenly spaced points (and checked there).
+VALIDITY_SAMPLES = 2001
+#: The one-sided books an integrator with quadratures accumulates after ENERGY_KEYS [J]: the
+#: work delivered to the load while it is positive, and the supply energy drawn and returned.
+WORK_BOOKS = ("positive_work", "supply_drawn", "supply_returned")
 
 
 def run_integrator(model: BundleModel, F: ca.Function, x0: np.ndarray, inputs: np.ndarray,
@@ -93,7 +104,8 @@ def integrate(model: BundleModel, x0: np.ndarray, grid: np.ndarray, coeffs: np.n
               rtol: float = 1e-8, atol: float = 1e-9) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Integrate from ``x0`` [SI] over ``grid``; ``coeffs`` (2 nu, N): column k holds (c0, c1)
     of the control on (grid[k-1], grid[k]]. Returns states (nx, N) and algebraic variables
-    (nz, N) [SI] and the energy books accumulated at every grid point (len(ENERGY_KEYS), N) [J]."""
+    (nz, N) [SI] and the energy books accumulated at every grid point (len(ENERGY_KEYS), N) [J],
+    then those of :data:`WORK_BOOKS` (3, N) [J]."""
     F = affine_integrator(model, grid, rtol=rtol, atol=atol)
     nu = len(model.controls)
     u0 = coeffs[:nu, 1] + coeffs[nu:, 1] * grid[0] if coeffs.shape[1] > 1 else coeffs[:nu, 0]
@@ -109,6 +121,7 @@ class SimulationResult(Trajectory):
     problem: Problem | None = None
     wall_time: float = 0.0
     warnings: list[str] = field(default_factory=list)
+    integrator: str = "cvodes"
 
     def to_json(self) -> dict:
         """The result file (FORMAT.md)."""
@@ -119,7 +132,7 @@ class SimulationResult(Trajectory):
             **self.trajectories(),
             "energy": self.energy,
             "energy_summary": self.energy_summary(),
-            "solver": {"name": "cvodes", "iterations": None, "time_s": self.wall_time,
+            "solver": {"name": self.integrator, "iterations": None, "time_s": self.wall_time,
                        "return_status": "ok"},
             "warnings": list(self.warnings),
             "parameters": p.parameters(),
@@ -144,24 +157,32 @@ def simulate(problem: Problem | str | Path, *, rtol: float = 1e-8, atol: float =
     model = model or problem.model()
     points = np.array(spec.points)
     grid = np.union1d(np.linspace(0.0, spec.duration, spec.samples), points[:, 0])
-    coeffs = prescribed_controls(model, points, grid)
+    # integrated on at least VALIDITY_SAMPLES points, whatever the output asks: the validity
+    # checks see those (3 samples of a spool held open missed a cavitation 201 found)
+    dense = np.union1d(grid, np.linspace(0.0, spec.duration, VALIDITY_SAMPLES))
+    keep = np.searchsorted(dense, grid)
+    coeffs = prescribed_controls(model, points, dense)
 
     s0 = points[0, 1:]
     pressure = np.array(spec.initial_pressure)
     x0 = model.state_vector(spool=s0, pressure=pressure,
                             contraction=model.rest_contraction(pressure))
     start = time.perf_counter()
-    states, algebraics, books = integrate(model, x0, grid, coeffs, rtol=rtol, atol=atol)
+    states, algebraics, books = integrate(model, x0, dense, coeffs, rtol=rtol, atol=atol)
     wall = time.perf_counter() - start
     nu = len(model.controls)
     # the control in force on the interval that starts at each sample (the last repeats)
     follow = np.concatenate([coeffs[:, 1:], coeffs[:, -1:]], axis=1)
-    controls = follow[:nu] + follow[nu:] * grid
+    controls = follow[:nu] + follow[nu:] * dense
     energy_t = {k: books[i] for i, k in enumerate(ENERGY_KEYS)}
-    run = SimulationResult(model=model, t=grid, states=states, controls=controls,
-                           energy_t=energy_t, algebraics=algebraics, problem=problem,
-                           wall_time=wall)
-    run.warnings = physical_warnings(run, max_spool_rate=problem.valve.max_spool_rate)
+    work = {k: float(books[len(ENERGY_KEYS) + i, -1]) for i, k in enumerate(WORK_BOOKS)}
+    checked = Trajectory(model=model, t=dense, states=states, controls=controls,
+                         energy_t=energy_t, algebraics=algebraics)
+    run = SimulationResult(model=model, t=grid, states=states[:, keep], controls=controls[:, keep],
+                           energy_t={k: v[keep] for k, v in energy_t.items()},
+                           algebraics=algebraics[:, keep], problem=problem, wall_time=wall,
+                           work_books=work, integrator="idas" if model.algebraics else "cvodes")
+    run.warnings = physical_warnings(checked, max_spool_rate=problem.valve.max_spool_rate)
     return run
 
 

@@ -47,6 +47,9 @@ class Trajectory:
     controls: np.ndarray
     energy_t: dict[str, np.ndarray]
     algebraics: np.ndarray | None = None
+    #: positive_work, supply_drawn, supply_returned [J] integrated with the run (a simulation's
+    #: quadratures); None: the trapezoid over the samples
+    work_books: dict[str, float] | None = None
     signals: dict[str, np.ndarray] = field(init=False)
 
     def __post_init__(self):
@@ -59,10 +62,13 @@ class Trajectory:
 
     @property
     def positive_work(self) -> float | None:
-        """Positive mechanical work delivered to the load [J], the trapezoid of max(F x', 0)
-        over the samples; None for a load that takes no external work (MODEL.md 4)."""
+        """Positive mechanical work delivered to the load [J], the integral of max(F x', 0)
+        (the integrator's, or the trapezoid over the samples); None for a load that takes no
+        external work (MODEL.md 4)."""
         if not self.model.load.takes_work:
             return None
+        if self.work_books is not None:
+            return self.work_books["positive_work"]
         return float(np.trapezoid(np.maximum(self.signals["load_power"][0], 0.0), self.t))
 
     @property
@@ -77,13 +83,17 @@ class Trajectory:
         books = self.energy
         work = self.positive_work
         supply_power = np.asarray(self.signals["power_supply"], float).ravel()
+        if self.work_books is not None:
+            drawn, returned = self.work_books["supply_drawn"], self.work_books["supply_returned"]
+        else:
+            drawn = float(np.trapezoid(np.maximum(supply_power, 0.0), self.t))
+            returned = float(np.trapezoid(np.maximum(-supply_power, 0.0), self.t))
         out = {**books, "throttling": throttling_loss(books),
                "positive_work": work, "efficiency": efficiency(books, work),
                "balance_residual": balance_residual(books),
                # the supply book is net: a load can push fluid back into the supply line, which
-               # only a supply with an accumulator takes (trapezoid over the samples)
-               "supply_drawn": float(np.trapezoid(np.maximum(supply_power, 0.0), self.t)),
-               "supply_returned": float(np.trapezoid(np.maximum(-supply_power, 0.0), self.t))}
+               # only a supply with an accumulator takes
+               "supply_drawn": drawn, "supply_returned": returned}
         if not self.model.fluid.exact_books:
             out["energy_residual"] = out["balance_residual"]
         return out

@@ -81,3 +81,20 @@ def test_the_supply_book_splits_into_drawn_and_returned():
     ramp = orv_ocp.simulate(PROBLEMS / "figure2.toml").energy_summary()      # a free ramp: none back
     assert ramp["supply_returned"] < 1e-6 * ramp["supply_drawn"]
     assert abs(ramp["supply_drawn"] - ramp["supply"]) < 1e-3 * ramp["supply"]
+
+
+def test_one_sided_books_are_integrated_whatever_the_sample_count():
+    # positive work, supply drawn and returned were trapezoids over the output samples: with 2
+    # samples the efficiency of a 4 mm/s ramp read 0.0005 against 0.76
+    import copy
+    base = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")     # a mass-spring load
+    summaries = []
+    for samples in (2, 11, 1001):
+        raw = copy.deepcopy(base.raw)
+        raw["simulate"] = {"duration": "1 s", "spool_rate": "4 mm/s", "samples": samples}
+        summaries.append(orv_ocp.simulate(orv_ocp.from_dict(raw, source=base.source)).energy_summary())
+    for key in ("positive_work", "efficiency", "supply_drawn", "supply_returned"):
+        values = [s[key] for s in summaries]
+        assert max(values) - min(values) <= 1e-6 * max(1.0, abs(values[0])), (key, values)
+    s = summaries[-1]
+    assert s["supply_drawn"] - s["supply_returned"] == pytest.approx(s["supply"], rel=1e-6, abs=1e-9)

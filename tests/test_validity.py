@@ -2,6 +2,7 @@
 the whole horizon (refused before solving)."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -33,8 +34,11 @@ def test_closing_on_a_moving_mass_cavitates():
     p = run.sample("pressure")
     assert p.min() + ATMOSPHERE < 0
     assert len(run.warnings) == 1 and run.warnings[0].startswith("cavitation: pressure_1")
+    # found on the integration's dense samples: no later than on the output's, and within
+    # one output sample before it
     first = run.t[np.argmax(p + ATMOSPHERE <= 0)]
-    assert f"t = {first:.4g} s" in run.warnings[0]
+    found = float(re.search(r"from t = ([0-9.e+-]+) s", run.warnings[0]).group(1))
+    assert first - (run.t[1] - run.t[0]) < found <= first
     assert run.to_json()["warnings"] == run.warnings
 
 
