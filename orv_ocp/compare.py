@@ -18,6 +18,7 @@ import copy
 import csv
 import io
 import math
+from contextlib import contextmanager
 from pathlib import Path
 from dataclasses import dataclass
 
@@ -38,6 +39,8 @@ def variant(problem: Problem, system: str) -> Problem:
     """The problem for ``system``: "orv", "mvs", or "semu" (one unit whose FAM has the total
     cross-section of the bundle: radius sqrt(sum r_k^2), same braid angle and length)."""
     raw = copy.deepcopy(problem.raw)
+    for unused in ("simulate", "mpc"):    # (a compare runs neither; their rows are per system)
+        raw.pop(unused, None)
     valve = raw.setdefault("valve", {})
     if system == "orv":
         raw["system"] = "orv"
@@ -51,7 +54,24 @@ def variant(problem: Problem, system: str) -> Problem:
         raw["fam"] = {"braid_angle": fam.braid_angle, "radius": radius, "length": fam.length,
                       "dead_volume": sum(f.dead_volume for f in problem.fams)}
         raw["name"] = f"{problem.name}_semu"
-    return from_dict(raw, source=problem.source)
+    with _as(system, problem):
+        return from_dict(raw, source=problem.source)
+
+
+@contextmanager
+def _as(system: str, problem: Problem):
+    """A ProblemError of ``problem`` posed for another ``system`` names that system."""
+    try:
+        yield
+    except ProblemError as exc:
+        if system == problem.system or str(exc).startswith("the problem as "):
+            raise
+        raise ProblemError(f"the problem as {system.upper()} (compare solves it so): {exc}") from None
+
+
+def _task(problem: Problem, system: str):
+    with _as(system, problem):
+        return build_task(variant(problem, system))
 
 
 def orv_to_mvs_guess(orv: Solution, mvs_solver: Solver) -> np.ndarray:
@@ -167,9 +187,9 @@ def compare(problem: Problem | str | Path, *, semu: bool = False, options: dict 
     if "ocp" not in problem.raw:
         raise ProblemError("[ocp] is required to compare (missing)")
     solutions, seeds = {}, {}
-    orv = solve_verified(build_task(variant(problem, "orv")), options=options)
+    orv = solve_verified(_task(problem, "orv"), options=options)
     solutions["orv"], seeds["orv"] = orv, "feedforward"
-    mvs_task = build_task(variant(problem, "mvs"))
+    mvs_task = _task(problem, "mvs")
     mvs_solver = Solver(mvs_task, options=options)
     attempts = {}
     if orv.stats["return_status"] in SUCCESS:
@@ -197,6 +217,6 @@ def compare(problem: Problem | str | Path, *, semu: bool = False, options: dict 
     attempts_json = {k: {"status": v.status, "objective": v.objective,
                          "supply_energy": v.energy["supply"]} for k, v in attempts.items()}
     if semu:
-        solutions["semu"] = solve_verified(build_task(variant(problem, "semu")), options=options)
+        solutions["semu"] = solve_verified(_task(problem, "semu"), options=options)
         seeds["semu"] = "feedforward"
     return Comparison(problem, solutions, seeds, attempts_json)

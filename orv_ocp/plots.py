@@ -380,7 +380,7 @@ def plot_sweep(rows: list[dict], grid: dict, folder: Path) -> list[Path]:
     for key, values in grid.items():
         if key == "system":
             continue
-        labels = [str(v) for v in values]
+        labels = [str(v) for v in _ordered(values)]
         fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.4))
         order = list(SYSTEM_COLOURS)
         systems = sorted({r["system"] for r in rows},
@@ -409,6 +409,20 @@ def plot_sweep(rows: list[dict], grid: dict, folder: Path) -> list[Path]:
         safe = "".join(c if c.isalnum() else "_" for c in key)
         paths.append(_save(fig, Path(folder) / f"sweep_{safe}.png"))
     return paths
+
+
+def _ordered(values: list) -> list:
+    """Grid values in increasing order of their size (numbers, and quantities of one dimension
+    in SI: "6 bar" after "550 kPa"), or as the grid lists them where they have none (names)."""
+    def size(v):
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            return float(v)
+        from .quantities import registry
+        return float(registry().Quantity(str(v)).to_base_units().magnitude)
+    try:
+        return sorted(values, key=size)
+    except Exception:      # names, or units pint cannot compare: the grid's order
+        return list(values)
 
 
 def _draw_step_times(ax, step_times: np.ndarray, sample_time: float | None, title: str = "") -> None:

@@ -74,15 +74,24 @@ class Sweep:
         :class:`ProblemError` naming the grid key and value (or the case) and the rule."""
         for _, params in self.cases():
             try:
-                self.problem(params)
+                problem = self.problem(params)
             except ProblemError as exc:
                 message = str(exc)
                 if message.startswith("[grid]"):
                     raise
                 raise ProblemError(f"[grid] {self._culprit(params, message)}: {message}") from None
+            if problem.ocp is None:
+                raise ProblemError("[ocp] is required in the base problem (missing): a sweep "
+                                   "solves each case's [ocp] task")
 
     def _culprit(self, params: dict, message: str) -> str:
-        """The one grid value that alone gives ``message`` on the base, else the whole case."""
+        """The one grid value that alone gives ``message`` on the base, else the whole case;
+        the base itself when it gives ``message`` alone."""
+        try:
+            self.problem({})
+        except ProblemError as exc:
+            if str(exc) == message:
+                return "the base problem"
         for key, value in params.items():
             try:
                 self.problem({key: value})

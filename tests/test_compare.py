@@ -154,3 +154,16 @@ def test_the_compared_mvs_is_no_worse_than_a_solve_of_it():
     assert mvs.objective <= alone.objective * (1 + 1e-6)
     assert set(result.mvs_attempts) == {"orv", "feedforward"}
     assert result.mvs_attempts["orv"]["objective"] > 100 * mvs.objective   # the ORV's start alone
+
+
+def test_compare_ignores_simulate_and_names_the_system_that_refuses_a_key():
+    from orv_ocp.compare import compare
+    base = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")
+    raw = copy.deepcopy(base.raw)
+    # ORV rows [t, s] in [simulate]: compare runs no simulation, so the MVS need not take them
+    raw["simulate"] = {"duration": "1 s", "spool_points": [[0, 0.0], [1, 0.002]]}
+    assert variant(orv_ocp.from_dict(raw), "mvs").simulate is None
+    raw["ocp"]["end"] = {"spool": "0 mm"}        # the ORV's state; the MVS has spool_1, spool_2
+    with pytest.raises(orv_ocp.ProblemError, match=r"^the problem as MVS \(compare solves it so\): "
+                                                   r"\[ocp\] end has an unknown state 'spool'"):
+        compare(orv_ocp.from_dict(raw))

@@ -93,6 +93,8 @@ def test_every_case_once_books_close_and_failures_are_rows_marked_in_the_plot(tm
     (['"load.kind" = ["mass-spring", "free"]'],
      "orv-ocp: [grid] load.kind = 'free': [load] damping does not apply here"),
     (['system = ["orv", "orv"]'], "orv-ocp: [grid] system values must differ (got 'orv' twice)"),
+    (['"ocp.solver.bogus" = [1, 2]'],
+     "orv-ocp: [grid] ocp.solver.bogus = 1: [ocp.solver] bogus = 1 is refused by IPOPT"),
 ])
 def test_a_bad_grid_is_one_line_exit_2_before_any_case(tmp_path, grid, message):
     path = _write_sweep(tmp_path, grid)
@@ -307,3 +309,21 @@ def test_a_local_worker_solves_single_threaded_unless_told_otherwise(omp_threads
                              initargs=(os.getpid(),)) as pool:
         assert pool.submit(os.getenv, "OMP_NUM_THREADS").result() == (omp_threads or "1")
     assert os.getenv("OMP_NUM_THREADS") == omp_threads     # the sweep's own process is untouched
+
+
+def test_a_base_without_ocp_is_refused_before_any_case(tmp_path):
+    base = tmp_path / "base.toml"
+    text = (PROBLEMS / "orv_force_tracking.toml").read_text()
+    base.write_text(text[:text.index("[ocp]")])
+    path = tmp_path / "sweep.toml"
+    path.write_text('base = "base.toml"\n[grid]\nsystem = ["orv", "mvs"]\n')
+    proc = subprocess.run(_sweep_cmd(path, tmp_path / "out"), capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert proc.stderr.startswith("orv-ocp: [ocp] is required in the base problem (missing)")
+    assert not (tmp_path / "out").exists()
+
+
+def test_sweep_plots_order_the_values_by_size():
+    from orv_ocp.plots import _ordered
+    assert _ordered(["6 bar", "0.5 MPa", "550 kPa"]) == ["0.5 MPa", "550 kPa", "6 bar"]
+    assert _ordered([1e-4, 1e-6, 1e-5]) == [1e-6, 1e-5, 1e-4] and _ordered(["orv", "mvs"]) == ["orv", "mvs"]
