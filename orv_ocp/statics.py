@@ -100,6 +100,35 @@ def check_reach(model: BundleModel, reference: Reference, horizon: float,
             f"to {force[j]:.4g} N at t = {t[j]:.4g} s")
 
 
+def check_command_reach(model: BundleModel, reference: Reference, horizon: float,
+                        command_bound: float, section: str = "ocp") -> None:
+    """Refuse a reference above what the units a command-driven spool can open to supply hold
+    at rest: its spool settles at ``gain * command_bound`` at most [m], and a unit whose supply
+    port opens beyond that (an ORV's later units) stays at tank. Raises ProblemError."""
+    spool = model.spool
+    if spool.velocity_controlled:
+        return
+    reach = spool.gain * command_bound
+    half_lap = 0.5 * model.valve.ports.lap
+    opens = np.array([model.valve.switch_point(k) + half_lap < reach if model.valve.kind == "orv"
+                      else half_lap < reach for k in range(model.units)])
+    if opens.all():
+        return
+    t = fine_times(reference, horizon)
+    force = np.asarray(reference(t), float)
+    x = np.broadcast_to(np.asarray(model.load.rest_contraction_for(force), float), force.shape)
+    grads = volume_gradients(model, x)
+    top = model.supply_pressure * grads[opens].sum(axis=0) + model.tank_pressure * grads[~opens].sum(axis=0)
+    above = force > top + 1e-9 * max(float(np.max(np.abs(force))), 1.0)
+    if above.any():
+        i = int(np.argmax(force - top))        # (where it is beyond by the most)
+        shut = ", ".join(str(k + 1) for k in np.flatnonzero(~opens))
+        raise ProblemError(
+            f"[{section}] reference force {force[i]:.4g} N at t = {t[i]:.4g} s is beyond what the "
+            f"spool can open: [valve] gain x [ocp] command_bound puts it at {reach * 1e3:.4g} mm at "
+            f"most, where unit(s) {shut} stay at tank ({float(top[i]):.4g} N at rest there)")
+
+
 def hold(model: BundleModel, force: float, *, strict: bool = True) -> StaticState:
     """Pressures that hold bundle ``force`` [N] at rest, units recruited in order.
 

@@ -29,7 +29,7 @@ from .physics.energy import ENERGY_KEYS
 from .problem import Problem
 from .quantities import describe
 from .reference import Reference, Sine, Steps, Table, parse_reference, peak
-from .statics import check_reach, flow_warnings, hold, rest_state
+from .statics import check_command_reach, check_reach, flow_warnings, hold, rest_state
 from .transcription import SCHEMES, DirectCollocation, OptimalControlProblem
 
 OBJECTIVES = ("force-tracking", "min-energy")
@@ -270,6 +270,29 @@ class Task:
                 f"[ocp] tolerance or ask for a slower reference)")
 
 
+def _isotonic_warnings(model: BundleModel, s: OCPSettings) -> list[str]:
+    """An isotonic load (mass-spring, stiffness 0) holds only its preload at rest: a reference
+    away from it moves the plate on (a lift accelerates, then brakes), and an initial state
+    "at the reference" is the preload's; a warning line for each where the reference is not it."""
+    load = model.load
+    if getattr(load, "kind", "") != "mass-spring" or load.stiffness > 0:
+        return []
+    t = np.linspace(0.0, s.horizon, 2001)
+    force = np.asarray(s.reference(t), float)
+    slack = max(s.tolerance, 1e-6 * max(abs(load.preload), 1.0))
+    out = []
+    if s.initial == "reference" and abs(force[0] - load.preload) > slack:
+        out.append(f"[ocp] initial = \"reference\": the isotonic load (stiffness 0) holds only its "
+                   f"preload {load.preload:.4g} N at rest, so the run starts there, not at "
+                   f"F_ref(0) = {force[0]:.4g} N")
+    away = np.abs(force - load.preload) > slack
+    if away.mean() > 0.5:
+        out.append(f"the reference is away from the isotonic load's preload {load.preload:.4g} N on "
+                   f"{100 * away.mean():.0f} % of the horizon: at rest the load holds only that, so "
+                   f"the plate accelerates wherever the force differs (expect tracking errors)")
+    return out
+
+
 def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
     """The OCP of ``problem``'s ``[ocp]`` table (or of ``settings``).
 
@@ -292,7 +315,8 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
                          opening_smoothing=s.opening_smoothing)
     model = problem.model(**overrides)
     check_reach(model, s.reference, s.horizon)
-    flow = flow_warnings(model, s.reference, s.horizon)
+    check_command_reach(model, s.reference, s.horizon, s.command_bound)
+    flow = flow_warnings(model, s.reference, s.horizon) + _isotonic_warnings(model, s)
     x, z, u, r = model.x, model.z, model.u, ca.SX.sym("r")
     sig = model.signals(x=x, z=z, u=u)
     force = sig["force"]

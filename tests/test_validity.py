@@ -236,3 +236,26 @@ def test_a_reference_falling_faster_than_the_valve_vents_is_a_warning_and_cannot
         x=states, z=algebraics, u=np.zeros((1, len(samples))))["force"]).ravel()
     late = samples >= 0.6
     assert np.min(force[late] - ref(samples[late])) > task.settings.tolerance
+
+
+def test_a_reference_beyond_what_the_spools_command_opens_is_refused():
+    # a dynamic spool settles at gain x command_bound at most: 0.5 mm never opens unit 2's port
+    import copy
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_force_tracking.toml").raw)
+    raw["valve"].update(spool="dynamic", gain="0.5 mm")
+    with pytest.raises(ProblemError, match=r"\[ocp\] reference force [0-9.]+ N at t = .* is beyond what "
+                                           r"the spool can open: .* 0.5 mm at most, where unit\(s\) 2 "
+                                           r"stay at tank"):
+        build_task(orv_ocp.from_dict(raw))
+
+
+def test_an_isotonic_load_says_it_holds_only_its_preload():
+    import copy
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_force_tracking.toml").raw)
+    raw["load"].update(stiffness="0 N/m", preload="100 N")
+    raw["ocp"]["reference"] = {"kind": "steps", "times": [0.0], "values": ["140 N"]}
+    task = build_task(orv_ocp.from_dict(raw))
+    assert any(w.startswith('[ocp] initial = "reference": the isotonic load (stiffness 0) holds only '
+                            'its preload 100 N') for w in task.warnings)
+    assert any("away from the isotonic load's preload 100 N on 100 % of the horizon" in w
+               for w in task.warnings)
