@@ -20,6 +20,7 @@ from .errors import ProblemError, SolveError
 from .physics.bundle import BundleModel
 from .physics.energy import ENERGY_KEYS
 from .problem import Problem, as_problem
+from .statics import check_rest_contraction
 from .trajectory import Trajectory
 from .validity import physical_warnings
 
@@ -165,8 +166,9 @@ def simulate(problem: Problem | str | Path, *, rtol: float = 1e-8, atol: float =
 
     s0 = points[0, 1:]
     pressure = np.array(spec.initial_pressure)
-    x0 = model.state_vector(spool=s0, pressure=pressure,
-                            contraction=model.rest_contraction(pressure))
+    rest = model.rest_contraction(pressure)
+    check_rest_contraction(model, rest, "at [simulate]'s initial_pressure")
+    x0 = model.state_vector(spool=s0, pressure=pressure, contraction=rest)
     start = time.perf_counter()
     states, algebraics, books = integrate(model, x0, dense, coeffs, rtol=rtol, atol=atol)
     wall = time.perf_counter() - start

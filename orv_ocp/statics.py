@@ -100,6 +100,22 @@ def check_reach(model: BundleModel, reference: Reference, horizon: float,
             f"to {force[j]:.4g} N at t = {t[j]:.4g} s")
 
 
+def check_rest_contraction(model: BundleModel, contraction: float, start: str) -> None:
+    """Refuse a start whose plate rests at a ``contraction`` [m] outside the FAMs' range (the
+    model's bounds on it): a mass-spring preload that no unit pressure balances there, ``start``
+    saying which start it is. Raises ProblemError naming the load's keys."""
+    if "contraction" not in model.state_names:
+        return
+    v = model.states[model.index("contraction")]
+    if v.lower <= contraction <= v.upper:
+        return
+    load = model.load
+    raise ProblemError(f"[load] preload = {load.preload:.4g} N with stiffness = {load.stiffness:.4g} N/m "
+                       f"puts the plate at rest at a contraction of {contraction * 1e3:.4g} mm "
+                       f"{start}, outside the FAMs' range {v.lower * 1e3:.4g} to "
+                       f"{v.upper * 1e3:.4g} mm")
+
+
 def check_command_reach(model: BundleModel, reference: Reference, horizon: float,
                         command_bound: float, section: str = "ocp") -> None:
     """Refuse a reference above what the units a command-driven spool can open to supply hold

@@ -29,7 +29,8 @@ from .physics.energy import ENERGY_KEYS
 from .problem import Problem
 from .quantities import describe
 from .reference import Reference, Sine, Steps, Table, parse_reference, peak
-from .statics import check_command_reach, check_reach, flow_warnings, hold, rest_state
+from .statics import (check_command_reach, check_reach, check_rest_contraction, flow_warnings,
+                      hold, rest_state)
 from .transcription import SCHEMES, DirectCollocation, OptimalControlProblem
 
 OBJECTIVES = ("force-tracking", "min-energy")
@@ -388,6 +389,8 @@ def _check_start(model: BundleModel, s: OCPSettings, x0: np.ndarray, x_bounds: t
              else "every unit at tank pressure")
     z0 = (model.solve_algebraic(x0[:, None], model.holding_controls(x0)[:, None])[:, 0]
           if model.algebraics else np.zeros(0))
+    check_rest_contraction(model, float(x0[model.index("contraction")]) if "contraction" in
+                           model.state_names else 0.0, f"in {start} ([ocp] initial = {s.initial!r})")
     chamber = " (the valve's supply chamber, near supply while its ports are closed)"
     for variables, values, (lb, ub), what in ((model.states, x0, x_bounds, ""),
                                               (model.algebraics, z0, z_bounds, chamber)):

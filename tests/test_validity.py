@@ -259,3 +259,14 @@ def test_an_isotonic_load_says_it_holds_only_its_preload():
                             'its preload 100 N') for w in task.warnings)
     assert any("away from the isotonic load's preload 100 N on 100 % of the horizon" in w
                for w in task.warnings)
+
+
+def test_a_preload_no_unit_balances_within_the_fams_range_is_refused():
+    import copy
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_force_tracking.toml").raw)
+    raw["load"].update(preload="-5000 N")
+    raw["simulate"] = {"duration": "0.1 s", "spool_rate": "4 mm/s"}
+    with pytest.raises(ProblemError, match=r"^\[load\] preload = -5000 N with stiffness = 5e\+04 N/m "
+                                           r"puts the plate at rest at a contraction of 100 mm at "
+                                           r"\[simulate\]'s initial_pressure, outside the FAMs' range"):
+        orv_ocp.simulate(orv_ocp.from_dict(raw))
