@@ -62,11 +62,17 @@ def bundle_integrator(model: BundleModel, name: str, grid, control, inputs: ca.S
         opts["show_eval_warnings"] = False
     times = [float(g) for g in np.atleast_1d(grid)]
     t0 = times[0] if len(times) > 1 else 0.0
+    span = times[-1] - t0
+    if nz and span > FIRST_TIME:
+        opts["first_time"] = FIRST_TIME / span
     return ca.integrator(name, "idas" if nz else "cvodes", dae, t0, times, opts)
 
 
 #: A simulation is integrated on at least this many evenly spaced points (and checked there).
 VALIDITY_SAMPLES = 2001
+#: IDAS finds its consistent start (IDACalcIC) from a trial time this far in [s] at most (CasADi's
+#: ``first_time``, a fraction of the span): from its default, a 1000 s chamber run failed there.
+FIRST_TIME = 1e-3
 #: The one-sided books an integrator with quadratures accumulates after ENERGY_KEYS [J]: the
 #: work delivered to the load while it is positive, and the supply energy drawn and returned.
 WORK_BOOKS = ("positive_work", "supply_drawn", "supply_returned")

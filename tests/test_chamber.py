@@ -171,3 +171,12 @@ def test_chamber_pressure_is_bracketed_above_supply_when_a_load_pushes():
     assert PS < z[0, 0] < 7e5
     f = model.signals(x=x, z=z, u=0)
     assert float(f["supply_flow"]) < 0 and float(f["power_backflow"]) > 0
+
+
+def test_a_long_chamber_simulation_finds_its_consistent_start():
+    # IDACalcIC took its trial step from CasADi's default first time and failed on 1000 s
+    import copy
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "figure2_chamber.toml").raw)
+    raw["simulate"] = {"duration": "1000 s", "spool_rate": "0.004 mm/s", "samples": 201}
+    run = orv_ocp.simulate(orv_ocp.from_dict(raw))
+    assert run.to_json()["solver"]["name"] == "idas" and run.energy["supply"] > 0
