@@ -411,6 +411,11 @@ def test_plant_mismatch_and_noise(tmp_path):
     assert run.model.supply_pressure == pytest.approx(0.59e6)
     assert run.model.load.stiffness == pytest.approx(55000.0)
     assert run.tracking_rmse < 0.15 * 200.0
+    # the result says which plant ran, beside the controller's parameters
+    doc = json.loads(json.dumps(run.to_json()))
+    assert doc["plant"]["mismatch"] == {"supply.pressure": "0.59 MPa", "load.stiffness": "55000 N/m"}
+    assert doc["plant"]["parameters"]["supply_pressure"][0] == pytest.approx(0.59e6)
+    assert doc["parameters"]["supply"]["pressure"] == pytest.approx(0.6e6)
 
 
 def test_ipopt_path_runs_the_same_task():

@@ -89,3 +89,14 @@ def test_ipopt_path_tracks_orv_mpc():
     force = run.signals["force"][0]
     below = (run.t > 0.6) & (run.t < 0.95)         # the 80 N hold and the sine's lower half
     assert np.max(np.abs(force[below] - run.force_ref[below])) < 0.03 * 200.0
+
+
+def test_the_ipopt_mpc_takes_no_key_of_the_files_own_task():
+    # a grid of the file's task's times and an end state were applied to every step's horizon:
+    # the grid refused a file that solves, the end dragged the loop (17 N rms against 0.94 N)
+    raw = copy.deepcopy(orv_ocp.load(PROBLEM).raw)
+    raw["ocp"] = {"objective": "force-tracking", "horizon": "1 s", "intervals": 2,
+                  "grid": [0.0, 0.5, 1.0], "end": {"velocity": 0.0},
+                  "reference": {"kind": "sine", "mean": "100 N", "amplitude": "0 N", "frequency": "1 Hz"}}
+    mpc = MPC(orv_ocp.from_dict(raw, source=PROBLEM), solver="ipopt")
+    assert mpc.nlp_solver.task.settings.grid is None and mpc.nlp_solver.task.settings.end == {}

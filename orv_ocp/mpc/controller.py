@@ -125,6 +125,8 @@ class ClosedLoop(Trajectory):
     sample_time: float | None = None
     failed_steps: list = field(default_factory=list)
     sizing: Sizing | None = None
+    #: [mpc.plant]: the plant's departures from the controller's model (dotted keys to values)
+    plant: dict = field(default_factory=dict)
 
     @property
     def tracking_rmse(self) -> float:
@@ -159,13 +161,20 @@ class ClosedLoop(Trajectory):
                        "return_status": self.failed_steps[0][1] if self.failed_steps else "ok"},
             "sizing": self.sizing.to_json() if self.sizing else None,
             "warnings": list(self.warnings),
-            "parameters": p.parameters(),
+            "parameters": p.parameters(),      # the controller's model
+            "plant": {"mismatch": dict(self.plant),
+                      "parameters": self.model.parameters if self.plant else None},
         }
 
 
 #: The closed loop's rms tracking error, as a fraction of the reference's peak, above which a run
 #: is warned about (the shipped orv_mpc tracks at 2 %).
 TRACKING_WARNING = 0.05
+
+
+#: [ocp] keys of the file's own task that the IPOPT MPC's horizon NLP does not take.
+OCP_TASK_ONLY = ("grid", "end", "tolerance", "energy_weight", "refinements", "continuation",
+                 "objective_scale", "verify_tolerance")
 
 
 class MPC:
@@ -185,7 +194,10 @@ class MPC:
         if self.solver == "rti":
             self.step_function = build_rti_step(self.model, s.rti)
         else:
-            ocp = dict(problem.raw.get("ocp", {}))
+            # the file's [ocp] gives the bounds, command bound, smoothing and IPOPT options; not
+            # what belongs to its own task's horizon (a grid of its times, an end state imposed
+            # on every step's horizon) nor to its solve strategy
+            ocp = {k: v for k, v in problem.raw.get("ocp", {}).items() if k not in OCP_TASK_ONLY}
             ocp.update(objective="force-tracking", horizon=N * h, intervals=N, degree=2,
                        # a placeholder (each step passes its own), held at rest like F_ref(0)
                        reference={"kind": "sine", "mean": float(s.reference(0.0)),
@@ -342,7 +354,7 @@ def run_closed_loop(problem: Problem, *, solver: str | None = None,
                      energy_t={key: books[i] for i, key in enumerate(ENERGY_KEYS)},
                      problem=problem, force_ref=np.asarray(s.reference(t), float),
                      step_times=np.array(times), qp_failures=len(failed), solver=mpc.solver,
-                     sample_time=s.rti.sample_time, failed_steps=failed)
+                     sample_time=s.rti.sample_time, failed_steps=failed, plant=dict(s.plant or {}))
     run.warnings = physical_warnings(run, max_spool_rate=plant_problem.valve.max_spool_rate)
     run.sizing = sizing(run)
     run.warnings += run.sizing.warnings
