@@ -144,6 +144,27 @@ class Solution(Trajectory):
         }
 
 
+#: A min-energy band missed between the grid points by this many times its width gets a warning.
+BETWEEN_POINTS = 2.0
+
+
+def _between_grid_points(sol: Solution) -> str:
+    """A min-energy band is imposed at the grid points; a warning when the optimum's force at
+    the collocation points between them leaves F_ref by more than ``BETWEEN_POINTS`` bands
+    (a coarse grid lets the optimum spend its gaps: 106 N off a 5 N band, 20 s on 10
+    intervals), else ''."""
+    s = sol.task.settings
+    if s.objective != "min-energy":
+        return ""
+    off = np.abs(sol.signals["force"][0] - sol.force_ref)
+    k = int(np.argmax(off))
+    if off[k] <= BETWEEN_POINTS * s.tolerance:
+        return ""
+    return (f"the band |F - F_ref| <= {s.tolerance:.4g} N holds at the grid points, where it is "
+            f"imposed; between them the force leaves F_ref by up to {off[k]:.4g} N (t = "
+            f"{sol.t[k]:.4g} s): raise [ocp] intervals for a band that holds throughout")
+
+
 def _shaped(name: str, value, shape: tuple[int, ...], note: str = "") -> np.ndarray:
     """``value`` as a float array of ``shape``; ValueError naming the argument otherwise."""
     try:
@@ -383,6 +404,7 @@ class Solver:
             ok = sol.success = False
             sol.status = violation
         if verify and ok:     # a failed solve's trajectory is no task's: no sizing, no warnings
+            sol.warnings += [w for w in [_between_grid_points(sol)] if w]
             sol.sizing = sizing(sol)
             sol.warnings += physical_warnings(sol, max_spool_rate=task.problem.valve.max_spool_rate)
             sol.warnings += sol.sizing.warnings

@@ -28,7 +28,7 @@ from .physics.bundle import BundleModel
 from .physics.energy import ENERGY_KEYS
 from .problem import Problem
 from .quantities import describe
-from .reference import Reference, Sine, Steps, Table, parse_reference, peak
+from .reference import Reference, Sine, Steps, Table, fine_times, parse_reference, peak
 from .statics import (check_command_reach, check_reach, check_rest_contraction, flow_warnings,
                       hold, rest_state)
 from .transcription import SCHEMES, DirectCollocation, OptimalControlProblem
@@ -271,6 +271,33 @@ class Task:
                 f"[ocp] tolerance or ask for a slower reference)")
 
 
+#: The reference's departure from its own interpolation through the NLP's points (grid and
+#: collocation) that gets a warning, as a fraction of its peak.
+RESOLUTION_FRACTION = 0.05
+
+
+def _resolution_warnings(s: OCPSettings, method: DirectCollocation) -> list[str]:
+    """A warning when the grid is too coarse for the reference: the NLP sees F_ref only at its
+    grid and collocation points, and between them the reference (a sine, a CSV, steps that rise
+    over a time) departs from the line through them by more than ``RESOLUTION_FRACTION`` of its
+    peak (steps with rise_time 0 are discontinuous: no grid resolves them, and they say so)."""
+    if isinstance(s.reference, Steps) and s.reference.rise_time <= 0:
+        return []
+    points = method.sample_times(s.horizon)
+    fine = np.union1d(fine_times(s.reference, s.horizon), points)
+    values = np.asarray(s.reference(fine), float)
+    miss = np.abs(values - np.interp(fine, points, np.asarray(s.reference(points), float)))
+    scale = max(peak(s.reference, s.horizon), 1.0)
+    k = int(np.argmax(miss))
+    if miss[k] <= RESOLUTION_FRACTION * scale:
+        return []
+    longest = float(np.max(np.diff(method.time_grid(s.horizon))))
+    return [f"the grid is coarse for the reference: between the NLP's points it departs by up to "
+            f"{miss[k]:.4g} N ({100 * miss[k] / scale:.3g} % of its peak) from the line through them, "
+            f"at t = {fine[k]:.4g} s, and the NLP neither tracks nor bounds the force there "
+            f"(intervals up to {longest:.4g} s: raise [ocp] intervals)"]
+
+
 def _isotonic_warnings(model: BundleModel, s: OCPSettings) -> list[str]:
     """An isotonic load (mass-spring, stiffness 0) holds only its preload at rest: a reference
     away from it moves the plate on (a lift accelerates, then brakes), and an initial state
@@ -317,7 +344,9 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
     model = problem.model(**overrides)
     check_reach(model, s.reference, s.horizon)
     check_command_reach(model, s.reference, s.horizon, s.command_bound)
-    flow = flow_warnings(model, s.reference, s.horizon) + _isotonic_warnings(model, s)
+    flow = (flow_warnings(model, s.reference, s.horizon) + _isotonic_warnings(model, s)
+            + _resolution_warnings(s, DirectCollocation(intervals=s.intervals, degree=s.degree,
+                                                        scheme=s.scheme, grid=s.grid)))
     x, z, u, r = model.x, model.z, model.u, ca.SX.sym("r")
     sig = model.signals(x=x, z=z, u=u)
     force = sig["force"]

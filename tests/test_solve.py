@@ -355,3 +355,20 @@ def test_solve_arguments_are_checked_and_a_given_reference_is_the_one_reported()
     sol = solver.solve(x0=far, verify=False)
     assert any(w.startswith("the initial state x0[") and "(contraction) = 0.1 lies outside its "
                "bounds" in w for w in sol.warnings)
+
+
+def test_a_coarse_grid_is_said_for_the_reference_and_for_a_band_between_its_points():
+    # 20 s on 10 intervals of a 0.75 Hz sine: the NLP sees the reference at 31 points, and a
+    # min-energy optimum spends the gaps between the grid points where its band is imposed
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_min_energy.toml").raw)
+    raw["ocp"].update(horizon="20 s", intervals=10, refinements=0)
+    task = build_task(orv_ocp.from_dict(raw, source=PROBLEMS / "orv_min_energy.toml"))
+    assert any(w.startswith("the grid is coarse for the reference: between the NLP's points it "
+                            "departs by up to") for w in task.warnings)
+    sol = Solver(task).solve()
+    assert sol.success
+    assert any(w.startswith("the band |F - F_ref| <= 5 N holds at the grid points") for w in sol.warnings)
+    # the shipped grids resolve their references
+    for name in ("orv_force_tracking", "orv_min_energy", "mvs_force_tracking", "compare_default"):
+        shipped = build_task(orv_ocp.load(PROBLEMS / f"{name}.toml"))
+        assert not [w for w in shipped.warnings if w.startswith("the grid is coarse")], name

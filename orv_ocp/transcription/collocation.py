@@ -71,6 +71,12 @@ class DirectCollocation:
             raise ProblemError(f"{rule} (got {g[k]:g} then {g[k + 1]:g} s)")
         return g
 
+    def sample_times(self, horizon: float) -> np.ndarray:
+        """Every grid and collocation time [s], sorted: where the NLP sees a trajectory."""
+        t = self.time_grid(horizon)
+        tau = np.array(ca.collocation_points(self.degree, self.scheme))
+        return np.union1d(t, (t[:-1, None] + np.diff(t)[:, None] * tau[None, :]).ravel())
+
     def transcribe(self, ocp: OptimalControlProblem) -> "CollocationNLP":
         return CollocationNLP(ocp, self)
 
