@@ -49,6 +49,10 @@ def variant(problem: Problem, system: str) -> Problem:
         valve.pop("crossflow", None)     # the seed's eq. 4 is the ORV's alone
     if system == "semu":
         fam = problem.fams[0]
+        if any((f.braid_angle, f.length) != (fam.braid_angle, fam.length) for f in problem.fams):
+            raise ProblemError("--semu needs units of one braid angle and length (the single "
+                               "equivalent unit is one FAM of the bundle's cross-section); [[fam]] "
+                               "gives them several")
         radius = math.sqrt(sum(f.radius**2 for f in problem.fams))
         raw["units"] = 1
         raw["fam"] = {"braid_angle": fam.braid_angle, "radius": radius, "length": fam.length,

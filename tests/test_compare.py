@@ -167,3 +167,11 @@ def test_compare_ignores_simulate_and_names_the_system_that_refuses_a_key():
     with pytest.raises(orv_ocp.ProblemError, match=r"^the problem as MVS \(compare solves it so\): "
                                                    r"\[ocp\] end has an unknown state 'spool'"):
         compare(orv_ocp.from_dict(raw))
+
+
+def test_a_semu_of_unlike_units_is_refused():
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_force_tracking.toml").raw)
+    fam = raw.pop("fam")
+    raw["fam"] = [fam, {**fam, "length": "150 mm"}]
+    with pytest.raises(orv_ocp.ProblemError, match=r"--semu needs units of one braid angle and length"):
+        variant(orv_ocp.from_dict(raw), "semu")
