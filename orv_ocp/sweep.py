@@ -60,10 +60,34 @@ class Sweep:
 
     @property
     def fingerprint(self) -> str:
-        """SHA-1 of the base problem's table and the grid (sorted JSON): what the case ids,
-        which name only a case's grid values, leave out."""
-        text = json.dumps({"base": self.base, "grid": self.grid}, sort_keys=True, default=str)
+        """SHA-1 of the base problem's table, the grid (sorted JSON) and the contents of the CSV
+        files its references read: what the case ids, which name only a case's grid values,
+        leave out (an edited reference file is another sweep too)."""
+        text = json.dumps({"base": self.base, "grid": self.grid, "files": self._files()},
+                          sort_keys=True, default=str)
         return hashlib.sha1(text.encode()).hexdigest()
+
+    def _files(self) -> dict[str, str]:
+        """{path as written: SHA-1 of its bytes} of every ``{kind = "csv", path = ...}`` in the base."""
+        out = {}
+
+        def walk(node):
+            if isinstance(node, dict):
+                if node.get("kind") == "csv" and isinstance(node.get("path"), str):
+                    path = Path(node["path"])
+                    path = path if path.is_absolute() else self.base_dir / path
+                    try:
+                        out[node["path"]] = hashlib.sha1(path.read_bytes()).hexdigest()
+                    except OSError:
+                        out[node["path"]] = "unreadable"
+                for value in node.values():
+                    walk(value)
+            elif isinstance(node, list):
+                for value in node:
+                    walk(value)
+
+        walk(self.base)
+        return out
 
     def problem(self, params: dict):
         """The :class:`~orv_ocp.problem.Problem` of one case (validated, not solved)."""

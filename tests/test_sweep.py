@@ -327,3 +327,17 @@ def test_sweep_plots_order_the_values_by_size():
     from orv_ocp.plots import _ordered
     assert _ordered(["6 bar", "0.5 MPa", "550 kPa"]) == ["0.5 MPa", "550 kPa", "6 bar"]
     assert _ordered([1e-4, 1e-6, 1e-5]) == [1e-6, 1e-5, 1e-4] and _ordered(["orv", "mvs"]) == ["orv", "mvs"]
+
+
+def test_an_edited_csv_reference_is_another_sweep(tmp_path):
+    (tmp_path / "ref.csv").write_text("t,force\n0,100\n2,150\n")
+    path = _write_sweep(tmp_path, ['system = ["orv"]'])
+    base = tmp_path / "base.toml"
+    text = base.read_text()
+    start = text.index("reference = ")
+    base.write_text(text[:start] + 'reference = { kind = "csv", path = "ref.csv" }\n'
+                    + text[text.index("\n", start) + 1:])
+    before = load_sweep(path).fingerprint
+    assert load_sweep(path).fingerprint == before
+    (tmp_path / "ref.csv").write_text("t,force\n0,100\n2,160\n")
+    assert load_sweep(path).fingerprint != before
