@@ -16,6 +16,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from .capture import native_stderr_held
 from .errors import ProblemError, SolveError
 from .physics.bundle import BundleModel
 from .physics.energy import ENERGY_KEYS
@@ -28,13 +29,16 @@ from .validity import physical_warnings
 def bundle_integrator(model: BundleModel, name: str, grid, control, inputs: ca.SX, *,
                       time: ca.SX | None = None, rtol: float = 1e-8, atol: float = 1e-9,
                       quadratures: bool = True, max_steps: int = 500000,
-                      quiet: bool = False) -> ca.Function:
+                      quiet: bool = False, books_controlled: bool = True,
+                      work_books: bool = False) -> ca.Function:
     """The model's stiff integrator over ``grid`` [s]: CVODES for an ODE, IDAS for a DAE (the
     chamber pressures as algebraic variables). ``control(x, t)`` gives u [SI] as an expression
     of the state, the time symbol ``time`` and the symbols ``inputs`` (the integrator's ``u``
     input, piecewise constant: column k acts on (grid[k-1], grid[k]]). Works on scaled
     variables (x / scale, z / scale: tolerances then mean the same for Pa and m), the algebraic
-    residual divided by its scale; quadratures: the energy rates [W] (:data:`ENERGY_KEYS`).
+    residual divided by its scale; quadratures: the energy rates [W] (:data:`ENERGY_KEYS`),
+    and with ``work_books`` those of :data:`WORK_BOOKS` after them (only where asked: under the
+    error control their kinks change the steps, so a replay that verifies an optimum keeps its own).
 
     BDF of order <= 2 is A-stable: the hydraulic spring of a closed FAM on a mass is a stiff,
     lightly damped oscillation, on which BDF3-5 fail their error tests."""
@@ -50,20 +54,21 @@ def bundle_integrator(model: BundleModel, name: str, grid, control, inputs: ca.S
         dae["z"] = za
         dae["alg"] = model.alg(x, y, u) / ca.DM(model.alg_scale)
     if quadratures:
-        # the energy books, then the one-sided integrals of WORK_BOOKS (error-controlled too:
-        # a trapezoid over the output samples made them depend on how many were asked for)
         sig = model.signals(x=x, z=y, u=u)
-        dae["quad"] = ca.vertcat(sig["power"], ca.fmax(sig["load_power"], 0.0),
-                                 ca.fmax(sig["power_supply"], 0.0), ca.fmax(-sig["power_supply"], 0.0))
+        dae["quad"] = sig["power"]
+        if work_books:   # (error-controlled too: a trapezoid over the output samples made
+            dae["quad"] = ca.vertcat(                # them depend on how many were asked for)
+                sig["power"], ca.fmax(sig["load_power"], 0.0), ca.fmax(sig["power_supply"], 0.0),
+                ca.fmax(-sig["power_supply"], 0.0))
     opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_steps, "max_order": 2}
     if quadratures:
-        opts["quad_err_con"] = True
+        opts["quad_err_con"] = books_controlled
     if quiet:
         opts["show_eval_warnings"] = False
     times = [float(g) for g in np.atleast_1d(grid)]
     t0 = times[0] if len(times) > 1 else 0.0
     span = times[-1] - t0
-    if nz and span > FIRST_TIME:
+    if nz and span > LONG_SPAN:
         opts["first_time"] = FIRST_TIME / span
     return ca.integrator(name, "idas" if nz else "cvodes", dae, t0, times, opts)
 
@@ -73,6 +78,8 @@ VALIDITY_SAMPLES = 2001
 #: IDAS finds its consistent start (IDACalcIC) from a trial time this far in [s] at most (CasADi's
 #: ``first_time``, a fraction of the span): from its default, a 1000 s chamber run failed there.
 FIRST_TIME = 1e-3
+#: ... on spans longer than this [s] (shorter ones, every OCP's replay among them, keep CasADi's).
+LONG_SPAN = 10.0
 #: The one-sided books an integrator with quadratures accumulates after ENERGY_KEYS [J]: the
 #: work delivered to the load while it is positive, and the supply energy drawn and returned.
 WORK_BOOKS = ("positive_work", "supply_drawn", "supply_returned")
@@ -98,25 +105,44 @@ def run_integrator(model: BundleModel, F: ca.Function, x0: np.ndarray, inputs: n
 
 
 def affine_integrator(model: BundleModel, grid: np.ndarray, *, rtol: float = 1e-8,
-                      atol: float = 1e-9) -> ca.Function:
+                      atol: float = 1e-9, books_controlled: bool = True,
+                      quiet: bool = False, work_books: bool = False) -> ca.Function:
     """The integrator over ``grid`` [s] for controls affine in time, ``u(t) = c0 + c1 t`` with
     (c0, c1) piecewise constant between grid points (the integrator's ``u`` input)."""
     nu = len(model.controls)
     c, t = ca.SX.sym("c", 2 * nu), ca.SX.sym("t")
     return bundle_integrator(model, "plant", grid, lambda x, time: c[:nu] + c[nu:] * time, c,
-                             time=t, rtol=rtol, atol=atol)
+                             time=t, rtol=rtol, atol=atol, books_controlled=books_controlled,
+                             quiet=quiet, work_books=work_books)
 
 
 def integrate(model: BundleModel, x0: np.ndarray, grid: np.ndarray, coeffs: np.ndarray, *,
-              rtol: float = 1e-8, atol: float = 1e-9) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              rtol: float = 1e-8, atol: float = 1e-9, notes: list | None = None,
+              work_books: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Integrate from ``x0`` [SI] over ``grid``; ``coeffs`` (2 nu, N): column k holds (c0, c1)
     of the control on (grid[k-1], grid[k]]. Returns states (nx, N) and algebraic variables
     (nz, N) [SI] and the energy books accumulated at every grid point (len(ENERGY_KEYS), N) [J],
-    then those of :data:`WORK_BOOKS` (3, N) [J]."""
-    F = affine_integrator(model, grid, rtol=rtol, atol=atol)
+    then, with ``work_books``, those of :data:`WORK_BOOKS` (3, N) [J]. Where the integrator fails with the books
+    under its error control, the run is integrated again with the states alone controlled (a
+    note in ``notes``: a 3-unit MVS on a sharp seed valve met a NaN in the step the compression
+    book's control chose, and runs without it)."""
     nu = len(model.controls)
     u0 = coeffs[:nu, 1] + coeffs[nu:, 1] * grid[0] if coeffs.shape[1] > 1 else coeffs[:nu, 0]
-    out = run_integrator(model, F, x0, coeffs, u0)
+    try:
+        with native_stderr_held():       # (CasADi's NaN warning of a failure handled here)
+            out = run_integrator(model, affine_integrator(model, grid, rtol=rtol, atol=atol,
+                                                          work_books=work_books), x0, coeffs, u0)
+    except SolveError as exc:
+        # (quiet: the NaN the first attempt met is met again, and each is a warning line)
+        F = affine_integrator(model, grid, rtol=rtol, atol=atol, books_controlled=False,
+                              quiet=True, work_books=work_books)
+        try:
+            out = run_integrator(model, F, x0, coeffs, u0)
+        except SolveError:
+            raise exc from None
+        if notes is not None:
+            notes.append(f"the energy books were integrated without the integrator's error control "
+                         f"on them (with it, {str(exc).split(': ', 1)[-1][:120]})")
     return out["x"], out["z"], out["q"]
 
 
@@ -176,7 +202,9 @@ def simulate(problem: Problem | str | Path, *, rtol: float = 1e-8, atol: float =
     check_rest_contraction(model, rest, "at [simulate]'s initial_pressure")
     x0 = model.state_vector(spool=s0, pressure=pressure, contraction=rest)
     start = time.perf_counter()
-    states, algebraics, books = integrate(model, x0, dense, coeffs, rtol=rtol, atol=atol)
+    notes = []
+    states, algebraics, books = integrate(model, x0, dense, coeffs, rtol=rtol, atol=atol,
+                                          notes=notes, work_books=True)
     wall = time.perf_counter() - start
     nu = len(model.controls)
     # the control in force on the interval that starts at each sample (the last repeats)
@@ -190,7 +218,7 @@ def simulate(problem: Problem | str | Path, *, rtol: float = 1e-8, atol: float =
                            energy_t={k: v[keep] for k, v in energy_t.items()},
                            algebraics=algebraics[:, keep], problem=problem, wall_time=wall,
                            work_books=work, integrator="idas" if model.algebraics else "cvodes")
-    run.warnings = physical_warnings(checked, max_spool_rate=problem.valve.max_spool_rate)
+    run.warnings = physical_warnings(checked, max_spool_rate=problem.valve.max_spool_rate) + notes
     return run
 
 

@@ -98,3 +98,24 @@ def test_one_sided_books_are_integrated_whatever_the_sample_count():
         assert max(values) - min(values) <= 1e-6 * max(1.0, abs(values[0])), (key, values)
     s = summaries[-1]
     assert s["supply_drawn"] - s["supply_returned"] == pytest.approx(s["supply"], rel=1e-6, abs=1e-9)
+
+
+def test_a_run_the_books_error_control_fails_is_integrated_without_it(capfd):
+    # a 3-unit MVS on a sharp seed valve: with the compression book under CVODES's error
+    # control a step met a NaN (CV_REPTD_RHSFUNC_ERR); the states alone controlled, it runs
+    points = [[0.0, 3.80e-05, 4.36e-05, 1.0121e-03], [0.025, -1.4083e-03, 1.2785e-03, 7.331e-04],
+              [0.05, 1.1484e-03, -1.2335e-03, 1.2095e-03], [0.075, -1.2347e-03, -1.6738e-03, 1.4209e-03],
+              [0.1, 1.4451e-03, 1.5061e-03, -1.124e-04], [0.125, -9.038e-04, -1.9716e-03, 5.829e-04],
+              [0.15, 8.796e-04, 1.3423e-03, -8.725e-04]]
+    problem = orv_ocp.from_dict({
+        "system": "mvs", "units": 3, "supply": {"pressure": "2 MPa"}, "fluid": {"bulk_modulus": "1.0 GPa"},
+        "valve": {"rated_flow": "38 L/min", "rated_pressure_drop": "70 bar", "port_width": "2 mm",
+                  "lap": "0 mm", "model": "seed", "radial_clearance": "0 mm", "crossflow": False},
+        "fam": {"braid_angle": "33 deg", "radius": "4.76 mm", "length": "200 mm"},
+        "load": {"kind": "isometric", "contraction": "3 mm"},
+        "simulate": {"spool_points": points, "initial_pressure": "0 Pa", "duration": 0.141}})
+    run = orv_ocp.simulate(problem)
+    assert run.warnings[-1].startswith("the energy books were integrated without the integrator's "
+                                       "error control on them")
+    assert abs(balance_residual(run.energy)) < 1e-9 * run.energy["supply"]
+    assert "NaN detected" not in capfd.readouterr().err

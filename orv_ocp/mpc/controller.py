@@ -107,7 +107,7 @@ def plant_step(model: BundleModel, h: float, *, rtol: float = 1e-7, atol: float 
     def step(x0, u0):
         u0 = np.asarray(u0, float).ravel()
         out = run_integrator(model, F, np.asarray(x0, float).ravel(), u0[:, None], u0)
-        return out["x"][:, -1], out["q"][:len(ENERGY_KEYS), -1]
+        return out["x"][:, -1], out["q"][:, -1]
 
     return step
 
