@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import difflib
+import sys
 from typing import Any, Callable, Collection, Sequence
 
 from .errors import ProblemError
@@ -75,7 +76,9 @@ class Section:
         return value
 
     def positive(self, key: str, dimension: str, default: Any = _MISSING) -> float:
-        return self.quantity(key, dimension, default, rule=lambda v: v > 0, rule_text="positive")
+        # (a normal float: 5e-324 Pa is positive, and its square root divides by zero)
+        return self.quantity(key, dimension, default, rule=lambda v: v >= sys.float_info.min,
+                             rule_text="positive")
 
     def nonnegative(self, key: str, dimension: str, default: Any = _MISSING) -> float:
         return self.quantity(key, dimension, default, rule=lambda v: v >= 0,

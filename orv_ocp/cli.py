@@ -94,7 +94,8 @@ def _cmd_simulate(args) -> int:
             write_json(args.out / "result.json", {
                 "problem": problem.name, "system": problem.system, "units": problem.units,
                 "command": "simulate", "status": str(exc), "success": False,
-                "solver": {"name": "cvodes", "return_status": str(exc)},
+                "solver": {"name": "idas" if problem.model().algebraics else "cvodes",
+                           "return_status": str(exc)},
                 "parameters": problem.parameters()})
             print(f"{PROG}: simulation failed: {exc}", file=sys.stderr)
             return EXIT_FAILED
@@ -129,8 +130,7 @@ def _cmd_solve(args) -> int:
             f"{sol.tracking_rmse:.3g} N, supply {e['supply']:.4g} J, throttling "
             f"{e['throttling']:.4g} J; replay deviation {sol.verification.get('max_deviation', float('nan')):.3g}; "
             f"wrote {path}")
-    if sol.success:
-        print(line)
+    print(line)        # (a failed solve's too: its status leads the line)
     if sol.sizing is not None:
         print(sol.sizing.line())
     _warn(sol.warnings)

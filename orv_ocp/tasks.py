@@ -98,7 +98,9 @@ class OCPSettings:
 
 
 #: Every key an ``[ocp]`` table may hold.
-OCP_KEYS = tuple(f.name for f in fields(OCPSettings))
+#: (The solve strategy's own fields are no file key.)
+STRATEGY_FIELDS = ("band_penalty", "control_hold", "widen")
+OCP_KEYS = tuple(f.name for f in fields(OCPSettings) if f.name not in STRATEGY_FIELDS)
 
 
 def parse_settings(problem: Problem, table: dict | None = None) -> OCPSettings:
@@ -140,6 +142,13 @@ def parse_settings(problem: Problem, table: dict | None = None) -> OCPSettings:
     end_raw = sec.raw("end", {})
     if not isinstance(end_raw, dict):
         raise ProblemError(f"[ocp] end must be a table of state names to values (got {end_raw!r})")
+    if end_raw:         # (read on loading like every key: the names and units now)
+        model = problem.model()
+        for name, value in end_raw.items():
+            if name not in model.state_names:
+                raise ProblemError(f"[ocp] end has an unknown state {name!r} (states: "
+                                   f"{', '.join(model.state_names)})")
+            Section("ocp.end", {name: value}).quantity(name, model.states[model.index(name)].dimension)
     pmin = sec.quantity("pressure_min", "pressure", None) if sec.has("pressure_min") else None
     pmax = sec.quantity("pressure_max", "pressure", None) if sec.has("pressure_max") else None
     if pmin is not None and pmax is not None and pmin >= pmax:

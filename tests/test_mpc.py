@@ -502,3 +502,15 @@ def test_mvs_closed_loop_tracks():
     assert run.model.control_names == ("spool_rate_1", "spool_rate_2")
     assert run.tracking_rmse < 0.10 * 200.0 and run.qp_failures == 0
     assert run.energy["crossflow"] == 0.0
+
+
+def test_a_plant_of_another_system_is_refused_even_with_the_same_states():
+    # a 1-unit ORV and a 1-unit MVS have the same states: the count let the plant change system
+    raw = copy.deepcopy(orv_ocp.load(PROBLEM).raw)
+    raw["units"] = 1
+    raw["mpc"].update(duration="5 ms", plant={"system": "mvs"}, reference={
+        "kind": "sine", "mean": "80 N", "amplitude": "20 N", "frequency": "1 Hz"})
+    raw["valve"].pop("crossflow", None)
+    with pytest.raises(orv_ocp.ProblemError, match=r"\[mpc.plant\] must keep the system, units, "
+                                                   r"spool and load kind, .* \(got system = 'mvs'\)"):
+        run_closed_loop(orv_ocp.from_dict(raw, source=PROBLEM))

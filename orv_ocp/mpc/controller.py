@@ -321,7 +321,10 @@ def run_closed_loop(problem: Problem, *, solver: str | None = None,
     s = mpc.settings
     plant_problem = from_dict(apply(problem.raw, s.plant), source=problem.source) if s.plant else problem
     plant_model = plant_problem.model()
-    if len(plant_model.states) != len(mpc.model.states):
+    kept = (plant_problem.system, plant_problem.units, plant_problem.valve.spool,
+            plant_problem.load.kind) == (problem.system, problem.units, problem.valve.spool,
+                                         problem.load.kind)
+    if not kept or len(plant_model.states) != len(mpc.model.states):
         changed = {k: v for k, v in s.plant.items()
                    if k in ("system", "units", "valve.spool", "load.kind")} or s.plant
         raise ProblemError(f"[mpc.plant] must keep the system, units, spool and load kind, as the "
