@@ -70,6 +70,9 @@ class Sizing:
     pressure_drop: float
     metering_fraction: float | None
     metering_samples: int
+    #: what results of a valve metering that little hang on: its leakage, or on a sharp-edged
+    #: valve (no clearance, no leakage) the NLP's opening smoothing
+    hangs_on: str = "leakage"
 
     @property
     def full_open_flow(self) -> float:
@@ -84,7 +87,8 @@ class Sizing:
     def warnings(self) -> list[str]:
         if not self.oversized:
             return []
-        return [f"{OVERSIZED} (it meters at {_percent(self.metering_fraction)} % of the port "
+        head = OVERSIZED.replace("leakage", self.hangs_on)
+        return [f"{head} (it meters at {_percent(self.metering_fraction)} % of the port "
                 f"width, 95th percentile, below {100 * OVERSIZED_BELOW:g} %; peak flow demand "
                 f"{self.peak_flow * L_PER_MIN:.3g} L/min of {self.full_open_flow * L_PER_MIN:.3g} "
                 f"L/min full open)"]
@@ -166,7 +170,8 @@ def sizing(run: Trajectory) -> Sizing:
                   valves=len(model.valve.chambers),
                   pressure_drop=model.supply_pressure - model.tank_pressure,
                   metering_fraction=weighted_percentile(metering, weight[partly], 0.95),
-                  metering_samples=int(metering.size))
+                  metering_samples=int(metering.size),
+                  hangs_on="leakage" if null > 0 else "the NLP's opening smoothing (no leakage: a sharp-edged valve)")
 
 
 def _percent(fraction: float) -> str:
