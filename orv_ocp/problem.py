@@ -493,7 +493,7 @@ def _fams(top: Section, units: int) -> tuple[TonduLopezFAM, ...]:
         f.read.add("preset")
         fams.append(TonduLopezFAM(
             braid_angle=f.quantity("braid_angle", "angle", rule=lambda a: math.radians(1.0) <= a < MAGIC_ANGLE,
-                                   rule_text="from 1 deg to below 54.7 deg"),
+                                   rule_text="from 1 deg to below 54.74 deg (arctan sqrt 2, the magic angle)"),
             radius=f.positive("radius", "length"),
             length=f.positive("length", "length"),
             dead_volume=f.nonnegative("dead_volume", "volume"),

@@ -59,7 +59,7 @@ def test_per_unit_fams():
 
 
 @pytest.mark.parametrize("edit, message", [
-    (lambda t: t["fam"].update(braid_angle="60 deg"), "[fam] braid_angle must be from 1 deg to below 54.7 deg (got '60 deg')"),
+    (lambda t: t["fam"].update(braid_angle="60 deg"), "[fam] braid_angle must be from 1 deg to below 54.74 deg (arctan sqrt 2, the magic angle) (got '60 deg')"),
     (lambda t: t["fam"].update(radius="3 bar"), "[fam] radius must be a length like '4.76 mm' (got '3 bar': its unit is not a length)"),
     (lambda t: t["fam"].update(length="-2 mm"), "[fam] length must be positive (got '-2 mm')"),
     (lambda t: t["supply"].update(pressure="0 Pa"), "[supply] pressure must be above tank_pressure (0 MPa) (got '0 Pa')"),
