@@ -75,6 +75,16 @@ def _out_dir(value: str) -> Path:
     return path
 
 
+def _all_attempts(stats: dict) -> str:
+    """'; 4 attempts in 15.3 s' where the strategy made more than one (the line's other times
+    are the returned attempt's)."""
+    strategy = stats.get("strategy") or {}
+    attempts = strategy.get("attempts") or []
+    if len(attempts) <= 1 or "time_s" not in strategy:
+        return ""
+    return f"; {len(attempts)} attempts in {strategy['time_s']:.3g} s"
+
+
 def _warn(lines: Sequence[str], prefix: str = "") -> None:
     """Physical-validity and sizing warnings, one line each on stderr."""
     for line in lines:
@@ -128,8 +138,8 @@ def _cmd_solve(args) -> int:
             f"{st['build_time_s']:.2f}, guess {st['guess_time_s']:.2f}, replay "
             f"{st['verify_time_s']:.2f}); objective {sol.objective:.4g}, tracking RMSE "
             f"{sol.tracking_rmse:.3g} N, supply {e['supply']:.4g} J, throttling "
-            f"{e['throttling']:.4g} J; replay deviation {sol.verification.get('max_deviation', float('nan')):.3g}; "
-            f"wrote {path}")
+            f"{e['throttling']:.4g} J; replay deviation {sol.verification.get('max_deviation', float('nan')):.3g}"
+            f"{_all_attempts(st)}; wrote {path}")
     print(line)        # (a failed solve's too: its status leads the line)
     if sol.sizing is not None:
         print(sol.sizing.line())

@@ -48,6 +48,7 @@ the verdict is IPOPT's local one (:func:`_locally_infeasible`).
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 
@@ -85,6 +86,7 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
     converges unverified above it is returned as it is, not refined (refining a coarse optimum
     resolves the transients it cheated on, which costs; on compare_default's MVS its objective
     rose from 4.46e-4 to 7.26e-4 against the other start's verified 3.86e-4)."""
+    started = time.perf_counter()
     solver = solver or Solver(task, options=options)
     log = []
     sol = None
@@ -153,9 +155,11 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
         log += [{**a, "attempt": f"without the continuation: {a['attempt']}"}
                 for a in other.stats["strategy"]["attempts"]]
         if _rank(other) < _rank(sol):        # (its warnings are its own strategy's already)
-            other.stats["strategy"] = {"attempts": log, "intervals": other.nlp.layout.intervals}
+            other.stats["strategy"] = {"attempts": log, "intervals": other.nlp.layout.intervals,
+                                       "time_s": time.perf_counter() - started}
             return other
-    sol.stats["strategy"] = {"attempts": log, "intervals": sol.nlp.layout.intervals}
+    sol.stats["strategy"] = {"attempts": log, "intervals": sol.nlp.layout.intervals,
+                             "time_s": time.perf_counter() - started}
     if _pressures(sol.task.settings) != _pressures(task.settings):
         sol.warnings += [w for w in [_beyond_bounds(sol, sol.task.settings)] if w]
     lower = _lower_unconverged(sol, log)

@@ -107,6 +107,8 @@ def test_the_first_solve_is_unverified_and_refinement_verifies_it(mvs_first):
     assert log[-1]["attempt"].startswith("refinement") and log[-1]["verified"]
     assert sol.success and sol.verification["max_deviation"] <= sol.verification["tolerance"]
     assert sol.nlp.layout.intervals > task.settings.intervals
+    # the whole solve's time covers every attempt (the returned one's total_time_s does not)
+    assert sol.stats["strategy"]["time_s"] >= sum(a["time_s"] for a in log) * 0.99
     # the refined grid keeps the coarse grid's points (intervals are split, never moved)
     assert np.all(np.min(np.abs(task.method().time_grid(task.settings.horizon)[:, None]
                                 - sol.nlp.t_grid[None, :]), axis=1) < 1e-12)
