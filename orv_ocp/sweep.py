@@ -21,6 +21,7 @@ from __future__ import annotations
 import copy
 import csv
 import hashlib
+import io
 import itertools
 import json
 import os
@@ -68,7 +69,8 @@ class Sweep:
         return hashlib.sha1(text.encode()).hexdigest()
 
     def _files(self) -> dict[str, str]:
-        """{path as written: SHA-1 of its bytes} of every ``{kind = "csv", path = ...}`` in the base."""
+        """{path as written: SHA-1 of its bytes} of every ``{kind = "csv", path = ...}`` a case
+        reads (the base's, and those its grid values name)."""
         out = {}
 
         def walk(node):
@@ -86,7 +88,8 @@ class Sweep:
                 for value in node:
                     walk(value)
 
-        walk(self.base)
+        for _, params in self.cases():         # (a grid value may name a file too)
+            walk(apply(self.base, params))
         return out
 
     def problem(self, params: dict):
@@ -173,7 +176,8 @@ def load_sweep(path: str | Path) -> Sweep:
         repeated = [v for i, v in enumerate(values) if v in values[:i]]
         if repeated:
             raise ProblemError(f"[grid] {key} values must differ (got {repeated[0]!r} twice)")
-    sweep = Sweep(base_table, base_path.parent, grid)
+    # (absolute: a Dask worker resolves the base's relative paths in its own working folder)
+    sweep = Sweep(base_table, base_path.parent.resolve(), grid)
     sweep.check()
     return sweep
 
@@ -227,7 +231,8 @@ def _same_sweep(record: Path, sweep: Sweep) -> None:
     """Refuse to resume a results file another sweep wrote: the case ids name the grid values
     only, so a changed base problem would otherwise skip every case as done."""
     if not record.exists():
-        return
+        raise ProblemError(f"{record.parent / 'results.csv'} has no {SWEEP_RECORD} beside it, so "
+                           f"which sweep wrote it is unknown; choose another --out")
     try:
         written = json.loads(record.read_text()).get("fingerprint")
     except (OSError, ValueError, AttributeError):
@@ -245,8 +250,9 @@ def _record(record: Path, sweep: Sweep) -> None:
 
 class ResultsFile:
     """``results.csv``: one row per finished case, each flushed and fsynced as it comes.
-    Opening it checks an existing file (and drops a row torn by a kill); :meth:`create`
-    writes the header of a new one."""
+    Opening it reads and checks an existing file, changing nothing (a row torn by a kill is
+    not counted); :meth:`create`, once every check has passed, drops that torn row or writes
+    the header of a new file."""
 
     def __init__(self, path: Path, columns: list[str], *, resume: bool):
         self.path, self.columns = path, columns
@@ -255,11 +261,15 @@ class ResultsFile:
             if not resume:
                 raise ProblemError(f"{path} exists: pass --resume to continue it, or choose "
                                    "another --out")
-            self._recover()
+            self._read()
 
     def create(self) -> None:
-        """Write the header, unless the file is there already (resumed)."""
+        """Write the header of a new file; in a resumed one, drop a row torn by a kill."""
         if self.path.exists():
+            data = self.path.read_bytes()
+            if data and not data.endswith(b"\n"):
+                with open(self.path, "r+b") as fh:
+                    fh.truncate(data.rfind(b"\n") + 1)
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with open(self.path, "w", newline="") as fh:
@@ -267,12 +277,11 @@ class ResultsFile:
             fh.flush()
             os.fsync(fh.fileno())
 
-    def _recover(self) -> None:
+    def _read(self) -> None:
         data = self.path.read_bytes()
-        if data and not data.endswith(b"\n"):        # a row torn by a kill: drop it
-            with open(self.path, "r+b") as fh:
-                fh.truncate(data.rfind(b"\n") + 1)
-        with open(self.path, newline="") as fh:
+        if data and not data.endswith(b"\n"):        # a row torn by a kill: not done
+            data = data[:data.rfind(b"\n") + 1]
+        with io.StringIO(data.decode(errors="replace"), newline="") as fh:
             reader = csv.reader(fh)
             header = next(reader, None)
             if header != self.columns:
@@ -452,7 +461,7 @@ def run_sweep(sweep: Sweep, out: Path, *, workers: int = 1, scheduler: str | Non
     a bar on a terminal, a line per case otherwise. Nothing is written before the workers (or
     the Dask scheduler) can be had."""
     results = ResultsFile(Path(out) / "results.csv", sweep.columns, resume=resume)
-    if results.path.exists():
+    if results.path.exists():     # (checked before anything is written: a refusal changes nothing)
         _same_sweep(Path(out) / SWEEP_RECORD, sweep)
     todo = [(sweep.base, str(sweep.base_dir), cid, params) for cid, params in sweep.cases()
             if cid not in results.done]

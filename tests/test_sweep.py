@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -340,4 +341,43 @@ def test_an_edited_csv_reference_is_another_sweep(tmp_path):
     before = load_sweep(path).fingerprint
     assert load_sweep(path).fingerprint == before
     (tmp_path / "ref.csv").write_text("t,force\n0,100\n2,160\n")
+    assert load_sweep(path).fingerprint != before
+
+
+def test_a_refused_resume_changes_nothing_and_results_of_unknown_origin_are_refused(tmp_path):
+    path = _write_sweep(tmp_path, ['system = ["orv"]'])
+    out = tmp_path / "out"
+    run_sweep(load_sweep(path), out, workers=1, progress=False)
+    results = out / "results.csv"
+    with open(results, "a") as fh:
+        fh.write("0123456789ab,or")                 # a row torn by a kill
+    torn = results.read_bytes()
+    # refused (another grid): the torn row stays, nothing is written
+    (tmp_path / "other").mkdir()
+    other = _write_sweep(tmp_path / "other", ['system = ["orv", "mvs"]'])
+    with pytest.raises(ProblemError, match="written by another sweep"):
+        run_sweep(load_sweep(other), out, workers=1, progress=False, resume=True)
+    assert results.read_bytes() == torn
+    # without sweep.json nobody can say which sweep wrote the rows
+    (out / "sweep.json").unlink()
+    with pytest.raises(ProblemError, match=r"has no sweep.json beside it, so which sweep wrote it "
+                                           r"is unknown"):
+        run_sweep(load_sweep(path), out, workers=1, progress=False, resume=True)
+    assert results.read_bytes() == torn
+
+
+def test_the_base_folder_is_absolute_and_grid_named_files_are_fingerprinted(tmp_path, monkeypatch):
+    (tmp_path / "ref.csv").write_text("t,force\n0,100\n2,150\n")
+    (tmp_path / "ref2.csv").write_text("t,force\n0,100\n2,140\n")
+    path = _write_sweep(tmp_path, ['"ocp.reference.path" = ["ref.csv", "ref2.csv"]'])
+    base = tmp_path / "base.toml"
+    text = base.read_text()
+    start = text.index("reference = ")
+    base.write_text(text[:start] + 'reference = { kind = "csv", path = "ref.csv" }\n'
+                    + text[text.index("\n", start) + 1:])
+    monkeypatch.chdir(tmp_path.parent)
+    sweep = load_sweep(Path(tmp_path.name) / "sweep.toml")     # a relative path
+    assert sweep.base_dir.is_absolute()         # (a Dask worker resolves it in its own folder)
+    before = sweep.fingerprint
+    (tmp_path / "ref2.csv").write_text("t,force\n0,100\n2,160\n")   # named by a grid value
     assert load_sweep(path).fingerprint != before
