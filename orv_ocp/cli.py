@@ -182,7 +182,11 @@ def _cmd_sweep(args) -> int:
     from .sweep import load_sweep, run_sweep
 
     sweep = load_sweep(args.sweep)          # every case's problem built: a bad grid stops here
-    results = run_sweep(sweep, args.out, workers=args.workers, scheduler=args.scheduler,
+    if args.scheduler and args.workers is not None:
+        _warn([f"--workers {args.workers} is ignored with --scheduler: the cluster's workers run "
+               f"the cases"])
+    workers = args.workers or os.cpu_count() or 1
+    results = run_sweep(sweep, args.out, workers=workers, scheduler=args.scheduler,
                         resume=args.resume, progress=not args.no_progress)
     rows = results.rows()
     if not args.no_plots:
@@ -283,7 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
     swp = sub.add_parser("sweep", help="solve a grid of cases, locally or on a Dask cluster")
     swp.add_argument("sweep", help="sweep file (TOML: base, [grid])")
     swp.add_argument("--out", type=_out_dir, required=True, help="output folder")
-    swp.add_argument("--workers", type=_workers, default=os.cpu_count() or 1,
+    swp.add_argument("--workers", type=_workers, default=None,
                      help="local worker processes (default: the cores)")
     swp.add_argument("--scheduler", help="Dask scheduler address, tcp://HOST:PORT")
     swp.add_argument("--resume", action="store_true", help="skip the cases already in results.csv")

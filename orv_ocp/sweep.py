@@ -173,7 +173,9 @@ def load_sweep(path: str | Path) -> Sweep:
             raise ProblemError(f"[grid] {key} must be a non-empty list of values (got {values!r})")
         if any(isinstance(v, (dict, list)) for v in values):
             raise ProblemError(f"[grid] {key} values must be numbers, strings or booleans (got {values!r})")
-        repeated = [v for i, v in enumerate(values) if v in values[:i]]
+        # (of one type: 0 and false are two values, though Python's == says they are one)
+        repeated = [v for i, v in enumerate(values)
+                    if any(type(u) is type(v) and u == v for u in values[:i])]
         if repeated:
             raise ProblemError(f"[grid] {key} values must differ (got {repeated[0]!r} twice)")
     # (absolute: a Dask worker resolves the base's relative paths in its own working folder)
