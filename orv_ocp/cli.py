@@ -207,7 +207,16 @@ def _cmd_mpc(args) -> int:
     from .results import write_json
 
     problem = _load(args.problem)
-    run = run_closed_loop(problem, solver=args.solver)
+    try:
+        run = run_closed_loop(problem, solver=args.solver)
+    except SolveError as exc:      # the plant's integrator failed: a failed run, written as one
+        write_json(args.out / "result.json", {
+            "problem": problem.name, "system": problem.system, "units": problem.units,
+            "command": "mpc", "status": str(exc), "success": False,
+            "solver": {"name": args.solver or problem.mpc.solver, "return_status": str(exc)},
+            "parameters": problem.parameters()})
+        print(f"{PROG}: mpc failed: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     path = write_json(args.out / "result.json", run.to_json())
     if not args.no_plots:
         plot_mpc(run, args.out, title=f"{problem.name} ({run.solver})")

@@ -471,8 +471,9 @@ def _valve(v: Section, system: str, units: int, fluid: str = "liquid") -> ValveS
         hysteresis_velocity=v.positive("hysteresis_velocity", "velocity"),
         sonic_conductance=v.positive("sonic_conductance", "conductance") if air else 0.0,
         critical_pressure_ratio=v.quantity(
-            "critical_pressure_ratio", "dimensionless", rule=lambda b: 0 < b < 1,
-            rule_text="between 0 and 1, exclusive") if air else 0.0,
+            "critical_pressure_ratio", "dimensionless", rule=lambda b: 0 < b < 0.99,
+            rule_text="between 0 and 0.99, exclusive (ISO 6358 b; its laminar branch starts at "
+                      "a ratio of 0.999)") if air else 0.0,
     )
     v.done()
     return spec

@@ -19,6 +19,8 @@ from orv_ocp.physics.orifice import LAMINAR_RATIO, PneumaticOrifice, iso6358_psi
 from orv_ocp.problem import from_dict
 from orv_ocp.simulate import simulate
 
+from conftest import PROBLEMS
+
 P0 = 101325.0
 AIR = Air(temperature=293.15)
 LAW = PneumaticOrifice(AIR, 0.3)
@@ -185,8 +187,8 @@ BAD = [
     (lambda: _with(fluid__compressibility="1e-9 1/Pa"), "[fluid] compressibility"),
     (lambda: _with(valve__model="seed"), "[valve] model must be \"chamber\" with air"),
     (lambda: _with(supply__tank_pressure="10 kPa"), "[supply] tank_pressure must be 0 with air"),
-    (lambda: _with(valve__critical_pressure_ratio=1.0), "[valve] critical_pressure_ratio must be between 0 and 1"),
-    (lambda: _with(valve__critical_pressure_ratio=0), "[valve] critical_pressure_ratio must be between 0 and 1"),
+    (lambda: _with(valve__critical_pressure_ratio=1.0), "[valve] critical_pressure_ratio must be between 0 and 0.99"),
+    (lambda: _with(valve__critical_pressure_ratio=0), "[valve] critical_pressure_ratio must be between 0 and 0.99"),
     (lambda: _with(fluid__temperature="-273.15 degC"), "[fluid] temperature must be above 0 K"),
     (lambda: _with(fluid__temperature=0), "[fluid] temperature must be above 0 K"),
     (lambda: _with(supply__pressure="0 kPa"), "[supply] pressure must be above 0 gauge"),
@@ -377,3 +379,13 @@ def test_a_sweep_runs_on_air(tmp_path):
                                       "work", "compression", "tank_return")}
         residual = e["supply"] - e["tank_return"] - sum(v for k, v in e.items() if k not in ("supply", "tank_return"))
         assert abs(residual) <= 1e-6 * abs(e["supply"])
+
+
+def test_a_sharp_edged_air_valve_simulates():
+    # every land closed and no clearance: air's flow had no derivative at zero drop (fmax/fmin
+    # tie), the chamber equation was singular and IDAS could not start (IDA_NO_RECOVERY)
+    import copy
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "seed_pneumatic.toml").raw)
+    raw["valve"]["radial_clearance"] = "0 mm"
+    run = orv_ocp.simulate(orv_ocp.from_dict(raw, source=PROBLEMS / "seed_pneumatic.toml"))
+    assert run.energy["supply"] > 0 and abs(run.energy_summary()["balance_residual"]) < 1e-9

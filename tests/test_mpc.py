@@ -139,20 +139,32 @@ def test_the_c_step_returns_where_its_qp_ends_unconverged(tmp_path):
     assert float(py_out[2]) == 1.0
 
 
-def test_flags_that_break_the_c_step_are_refused(tmp_path):
-    # -funsafe-math-optimizations on air_mpc's bundle as an MVS: the library's step at
-    # example.json's inputs says qp_ok 0 where CasADi's says 1; the build says so
+def test_flags_that_break_the_c_step_are_refused(tmp_path, monkeypatch):
+    # the built library is checked against CasADi's step at example.json's inputs; one that
+    # disagrees (fast flags gave qp_ok 0 where CasADi gives 1 on an air MVS, until air's flow got
+    # its derivative at zero drop) is refused, and neither it nor its object stays
+    from orv_ocp.mpc import codegen
     raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "air_mpc.toml").raw)
     raw["system"] = "mvs"
     mpc = MPC(orv_ocp.from_dict(raw, source=PROBLEMS / "air_mpc.toml"))
     x = mpc.initial_state()
     inputs = {"x": x, "ref": mpc.settings.reference(mpc.horizon_times), "w": np.zeros(20)}
-    with pytest.raises(orv_ocp.SolveError, match=r"the library built with --cflags fast .* disagrees "
-                                                  r"with CasADi's step .* build it with --cflags default"):
-        generate(mpc.step_function, inputs, tmp_path / "fast", cflags="fast")
+    paths = generate(mpc.step_function, inputs, tmp_path / "fast", cflags="fast")
+    example = json.loads(paths["example"].read_text())
+    codegen._agrees(paths["library"], example, "fast")          # these flags agree now
+    wrong = {**example, "outputs": {**example["outputs"], "qp_ok": [0.0]}}
+    with pytest.raises(orv_ocp.ProblemError, match=r"the library built with --cflags fast .* disagrees "
+                                                   r"with CasADi's step .* build it with --cflags default"):
+        codegen._agrees(paths["library"], wrong, "fast")
     # (loaded to be checked, the library left the process's floating-point mode alone)
     assert b"set_fast_math" not in (tmp_path / "fast" / "libmpc_step.so").read_bytes()
-    generate(mpc.step_function, inputs, tmp_path / "default")        # the default flags agree
+    real = codegen._agrees
+    monkeypatch.setattr(codegen, "_agrees", lambda lib, ex, flags: real(lib, wrong, flags))
+    with pytest.raises(orv_ocp.ProblemError, match="disagrees"):
+        generate(mpc.step_function, inputs, tmp_path / "refused", cflags="fast")
+    assert not (tmp_path / "refused" / "libmpc_step.so").exists()
+    assert not (tmp_path / "refused" / "mpc_step.o").exists()
+    assert "CFLAGS ?= -O2 -fPIC" in (tmp_path / "refused" / "Makefile").read_text()
 
 
 def test_a_nan_measurement_falls_back_in_c(generated):
@@ -162,6 +174,12 @@ def test_a_nan_measurement_falls_back_in_c(generated):
     x[1] = np.nan
     u, w_next, ok = lib(x, np.full(20, 150.0), np.zeros(20))
     assert float(ok) == 0.0 and float(u) == 0.0
+    # a non-finite spool holds too (its travel cut turned the NaN moves into the rate bound)
+    x = mpc.initial_state()
+    x[mpc.model.index("spool")] = np.nan
+    for step in (lib, mpc.step_function):
+        u, w_next, ok = step(x, np.full(20, 150.0), np.zeros(20))
+        assert float(ok) == 0.0 and float(u) == 0.0
 
 
 @pytest.mark.slow
@@ -486,7 +504,10 @@ def test_a_one_sample_horizon_and_a_zero_reference_run():
     ({"duration": "2.5 ms"}, r"got 2.5 samples"),
     ({"reference": {"kind": "sine", "mean": "300 N", "amplitude": "100 N", "frequency": "1 Hz"}},
      r"\[mpc\] reference rises above the bundle's static reach of [0-9.]+ N .* from t = "),
-    ({"plant": {"system": "mvs"}}, r"\[mpc.plant\] must keep the system, .* \(got system = 'mvs'\)"),
+    ({"plant": {"system": "mvs"}}, r"\[mpc.plant\] system = 'mvs': the plant must keep the system, "
+                                   r"units, spool and load kind"),
+    ({"plant": {"mpc.duration": "1 s"}}, r"\[mpc.plant\] mpc.duration = '1 s': the plant takes the "
+                                          r"physical problem's keys only"),
 ])
 def test_mpc_input_the_run_cannot_honour_is_refused(edit, message):
     raw = copy.deepcopy(orv_ocp.load(PROBLEM).raw)
@@ -511,6 +532,6 @@ def test_a_plant_of_another_system_is_refused_even_with_the_same_states():
     raw["mpc"].update(duration="5 ms", plant={"system": "mvs"}, reference={
         "kind": "sine", "mean": "80 N", "amplitude": "20 N", "frequency": "1 Hz"})
     raw["valve"].pop("crossflow", None)
-    with pytest.raises(orv_ocp.ProblemError, match=r"\[mpc.plant\] must keep the system, units, "
-                                                   r"spool and load kind, .* \(got system = 'mvs'\)"):
+    with pytest.raises(orv_ocp.ProblemError, match=r"\[mpc.plant\] system = 'mvs': the plant must "
+                                                   r"keep the system, units, spool and load kind"):
         run_closed_loop(orv_ocp.from_dict(raw, source=PROBLEM))

@@ -100,3 +100,11 @@ def test_the_ipopt_mpc_takes_no_key_of_the_files_own_task():
                   "reference": {"kind": "sine", "mean": "100 N", "amplitude": "0 N", "frequency": "1 Hz"}}
     mpc = MPC(orv_ocp.from_dict(raw, source=PROBLEM), solver="ipopt")
     assert mpc.nlp_solver.task.settings.grid is None and mpc.nlp_solver.task.settings.end == {}
+
+
+def test_the_files_ipopt_options_reach_the_ipopt_mpc():
+    raw = copy.deepcopy(orv_ocp.load(PROBLEM).raw)
+    raw.setdefault("ocp", {})["solver"] = {"max_iter": 7}
+    mpc = MPC(orv_ocp.from_dict(raw, source=PROBLEM), solver="ipopt")
+    assert mpc.nlp_solver.options["max_iter"] == 7
+    assert MPC(orv_ocp.load(PROBLEM), solver="ipopt").nlp_solver.options["max_iter"] == 100

@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 
 from ..compiled import c_compiler
-from ..errors import SolveError
+from ..errors import ProblemError, SolveError
 from ..physics.bundle import BundleModel
 from ..results import write_atomic, write_json
 
@@ -134,7 +134,13 @@ def generate(step: ca.Function, inputs: dict, out: Path, *, compile: bool = True
              "makefile": out / "Makefile", "example": out / "example.json"}
     if compile:
         paths["library"] = build_library(out, cflags)
-        _agrees(paths["library"], example, cflags)
+        try:
+            _agrees(paths["library"], example, cflags)
+        except ProblemError:          # (the refused library and its object do not stay)
+            for name in ("libmpc_step.so", "mpc_step.o"):
+                (out / name).unlink(missing_ok=True)
+            write_atomic(out / "Makefile", MAKEFILE % {"cflags": CFLAGS["default"]})
+            raise
     return paths
 
 
@@ -163,14 +169,15 @@ def _qp_status_kept(c_file: Path) -> None:
 
 def _agrees(library: Path, example: dict, cflags: str) -> None:
     """The built library at example.json's inputs gives CasADi's outputs (relative 1e-6),
-    else a SolveError naming the flags: some break the step (``fast`` on an air MVS gave
-    ``qp_ok`` 0 where CasADi gives 1)."""
+    else a ProblemError naming the flags (a choice of the user's that breaks the step: ``fast``
+    on an air MVS gave ``qp_ok`` 0 where CasADi gives 1, before air's orifice law got its
+    derivative at zero drop)."""
     lib = ca.external("mpc_step", str(library))
     got = lib.call({k: ca.DM(v) for k, v in example["inputs"].items()})
     for name, want in example["outputs"].items():
         have = np.array(got[name]).ravel()
         if not np.allclose(have, want, rtol=1e-6, atol=1e-9):
-            raise SolveError(f"the library built with --cflags {cflags} ({CFLAGS.get(cflags, cflags)}) "
+            raise ProblemError(f"the library built with --cflags {cflags} ({CFLAGS.get(cflags, cflags)}) "
                              f"disagrees with CasADi's step at example.json's inputs ({name} "
                              f"{have.tolist()} against {want}): build it with --cflags default")
 

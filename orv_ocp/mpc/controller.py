@@ -89,6 +89,13 @@ def parse_mpc(problem: Problem) -> MPCSettings:
     plant = sec.raw("plant", {})
     if not isinstance(plant, dict):
         raise ProblemError(f"[mpc.plant] must be a table of dotted problem keys (got {plant!r})")
+    for key, value in plant.items():      # (what the plant may not change, said before it is built)
+        if key.split(".")[0] in ("mpc", "ocp", "simulate"):
+            raise ProblemError(f"[mpc.plant] {key} = {value!r}: the plant takes the physical "
+                               f"problem's keys only, not the controller's or a task's ({key.split('.')[0]}.*)")
+        if key in PLANT_KEPT:
+            raise ProblemError(f"[mpc.plant] {key} = {value!r}: the plant must keep the system, "
+                               f"units, spool and load kind, as the controller's model has them")
     settings = MPCSettings(duration=duration, rti=rti, reference=reference,
                            solver=sec.choice("solver", SOLVERS, "rti"),
                            noise_pressure=sec.nonnegative("noise_pressure", "pressure", 0.0),
@@ -172,6 +179,8 @@ class ClosedLoop(Trajectory):
 TRACKING_WARNING = 0.05
 
 
+#: What a plant mismatch may not change (the controller's model and the plant share their states).
+PLANT_KEPT = ("system", "units", "valve.spool", "load.kind")
 #: [ocp] keys of the file's own task that the IPOPT MPC's horizon NLP does not take.
 OCP_TASK_ONLY = ("grid", "end", "tolerance", "energy_weight", "refinements", "continuation",
                  "objective_scale", "verify_tolerance")
@@ -213,7 +222,9 @@ class MPC:
             task = build_task(problem, parse_settings(problem, ocp))
             task = dataclasses.replace(task, ocp=dataclasses.replace(
                 task.ocp, lagrange=_guided(task, s.rti.guidance_weight, N * h, s.rti.one_sided)))
-            self.nlp_solver = Solver(task, options={"max_iter": 100})
+            # (a step's iteration cap, unless the file's [ocp.solver] sets its own)
+            self.nlp_solver = Solver(task, options={k: v for k, v in {"max_iter": 100}.items()
+                                                    if k not in task.settings.solver})
             nx = len(self.model.states)      # X_0 = the measurement, whatever it is
             self.nlp_solver.nlp.lbw[:nx], self.nlp_solver.nlp.ubw[:nx] = -np.inf, np.inf
         self.warm = None
@@ -325,8 +336,7 @@ def run_closed_loop(problem: Problem, *, solver: str | None = None,
             plant_problem.load.kind) == (problem.system, problem.units, problem.valve.spool,
                                          problem.load.kind)
     if not kept or len(plant_model.states) != len(mpc.model.states):
-        changed = {k: v for k, v in s.plant.items()
-                   if k in ("system", "units", "valve.spool", "load.kind")} or s.plant
+        changed = {k: v for k, v in s.plant.items() if k in PLANT_KEPT} or s.plant
         raise ProblemError(f"[mpc.plant] must keep the system, units, spool and load kind, as the "
                            f"controller's model has them (got {', '.join(f'{k} = {v!r}' for k, v in changed.items())})")
     step = plant_step(plant_model, s.rti.sample_time)

@@ -144,6 +144,8 @@ def build_rti_step(model: BundleModel, s: RTISettings) -> ca.Function:
             pos = nxt
         # (a measured spool beyond its travel comes back no faster than its rate bound)
         u_new = ca.fmin(ca.fmax(ca.vertcat(*moves), u_low), u_high)
+        # (a non-finite measurement holds: the cut above made its NaN moves the rate bound)
+        u_new = ca.if_else(finite, u_new, hold)
     u0 = u_new[:nu]
     w_next = ca.vertcat(*([u_new[nu:]] if N > 1 else []), u_new[-nu:])   # (shifted)
     ok = ca.if_else(finite, ca.if_else(within, 1, -1), 0)

@@ -126,10 +126,12 @@ class PneumaticOrifice:
 
     def flow(self, conductance, p_from, p_to):
         pf, pt = self.air.absolute(p_from), self.air.absolute(p_to)
-        up, down = ca.fmax(pf, pt), ca.fmin(pf, pt)
-        sign = ca.if_else(pf >= pt, 1.0, -1.0)
-        psi = iso6358_psi(down / up, self.critical_pressure_ratio)
-        return sign * conductance * self.density_factor * up * psi
+        b = self.critical_pressure_ratio
+        # each direction its own expression: written with fmax/fmin of the two pressures, the
+        # flow's derivative vanished at zero drop (their tie), so a valve with every land closed
+        # (no clearance) had a singular chamber equation and IDAS could not start
+        forward, backward = pf * iso6358_psi(pt / pf, b), pt * iso6358_psi(pf / pt, b)
+        return conductance * self.density_factor * ca.if_else(pf >= pt, forward, -backward)
 
     def potential(self, pressure):
         return self.air.potential(pressure)
