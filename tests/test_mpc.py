@@ -535,3 +535,12 @@ def test_a_plant_of_another_system_is_refused_even_with_the_same_states():
     with pytest.raises(orv_ocp.ProblemError, match=r"\[mpc.plant\] system = 'mvs': the plant must "
                                                    r"keep the system, units, spool and load kind"):
         run_closed_loop(orv_ocp.from_dict(raw, source=PROBLEM))
+
+
+def test_a_step_function_of_another_horizon_is_refused():
+    raw = copy.deepcopy(orv_ocp.load(PROBLEM).raw)
+    raw["mpc"]["horizon"] = 5
+    step = MPC(orv_ocp.load(PROBLEM)).step_function             # horizon 20
+    with pytest.raises(ValueError, match=r"step_function must take \(x, ref, w\) of sizes \(5, 5, 5\) .* "
+                                         r"\(got \(5, 20, 20\) and \(1, 20, 1\)"):
+        run_closed_loop(orv_ocp.from_dict(raw, source=PROBLEM), step_function=step)

@@ -320,6 +320,23 @@ def _terminal_rows(nlp) -> int:
     return 0 if terminal is None else int(terminal.size1_out(0))
 
 
+def _check_step(step: ca.Function, mpc: "MPC") -> None:
+    """ValueError unless ``step`` takes (x, ref, w) and gives (u, w_next, qp_ok) of this MPC's
+    sizes (a library generated for another horizon ran, its inputs broadcast)."""
+    nx, nu = len(mpc.model.states), len(mpc.model.controls)
+    N = mpc.settings.rti.horizon
+    want_in, want_out = (nx, N, N * nu), (nu, N * nu, 1)
+    try:
+        have_in = tuple(step.numel_in(i) for i in range(step.n_in()))
+        have_out = tuple(step.numel_out(i) for i in range(step.n_out()))
+    except AttributeError:
+        raise ValueError(f"step_function must be a casadi.Function (got {type(step).__name__})") from None
+    if have_in != want_in or have_out != want_out:
+        raise ValueError(f"step_function must take (x, ref, w) of sizes {want_in} and give (u, w_next, "
+                         f"qp_ok) of sizes {want_out}, this problem's (got {have_in} and {have_out}: "
+                         f"generated for another problem or horizon?)")
+
+
 def run_closed_loop(problem: Problem, *, solver: str | None = None,
                     settings: MPCSettings | None = None,
                     step_function: ca.Function | None = None) -> ClosedLoop:
@@ -328,6 +345,7 @@ def run_closed_loop(problem: Problem, *, solver: str | None = None,
     problem = as_problem(problem, "run_closed_loop")
     mpc = MPC(problem, settings, solver=solver)
     if step_function is not None:
+        _check_step(step_function, mpc)
         mpc.step_function = step_function
     s = mpc.settings
     plant_problem = from_dict(apply(problem.raw, s.plant), source=problem.source) if s.plant else problem
