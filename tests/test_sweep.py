@@ -330,14 +330,20 @@ def test_sweep_plots_order_the_values_by_size():
     assert _ordered([1e-4, 1e-6, 1e-5]) == [1e-6, 1e-5, 1e-4] and _ordered(["orv", "mvs"]) == ["orv", "mvs"]
 
 
-def test_an_edited_csv_reference_is_another_sweep(tmp_path):
+def _csv_sweep(tmp_path, grid_lines):
+    """A sweep whose base reads its reference from ref.csv (100 to 150 N over 2 s)."""
     (tmp_path / "ref.csv").write_text("t,force\n0,100\n2,150\n")
-    path = _write_sweep(tmp_path, ['system = ["orv"]'])
+    path = _write_sweep(tmp_path, grid_lines)
     base = tmp_path / "base.toml"
     text = base.read_text()
     start = text.index("reference = ")
     base.write_text(text[:start] + 'reference = { kind = "csv", path = "ref.csv" }\n'
                     + text[text.index("\n", start) + 1:])
+    return path
+
+
+def test_an_edited_csv_reference_is_another_sweep(tmp_path):
+    path = _csv_sweep(tmp_path, ['system = ["orv"]'])
     before = load_sweep(path).fingerprint
     assert load_sweep(path).fingerprint == before
     (tmp_path / "ref.csv").write_text("t,force\n0,100\n2,160\n")
@@ -367,14 +373,8 @@ def test_a_refused_resume_changes_nothing_and_results_of_unknown_origin_are_refu
 
 
 def test_the_base_folder_is_absolute_and_grid_named_files_are_fingerprinted(tmp_path, monkeypatch):
-    (tmp_path / "ref.csv").write_text("t,force\n0,100\n2,150\n")
     (tmp_path / "ref2.csv").write_text("t,force\n0,100\n2,140\n")
-    path = _write_sweep(tmp_path, ['"ocp.reference.path" = ["ref.csv", "ref2.csv"]'])
-    base = tmp_path / "base.toml"
-    text = base.read_text()
-    start = text.index("reference = ")
-    base.write_text(text[:start] + 'reference = { kind = "csv", path = "ref.csv" }\n'
-                    + text[text.index("\n", start) + 1:])
+    path = _csv_sweep(tmp_path, ['"ocp.reference.path" = ["ref.csv", "ref2.csv"]'])
     monkeypatch.chdir(tmp_path.parent)
     sweep = load_sweep(Path(tmp_path.name) / "sweep.toml")     # a relative path
     assert sweep.base_dir.is_absolute()         # (a Dask worker resolves it in its own folder)
