@@ -81,11 +81,11 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
     """Solve ``task``; restart and refine as the module docstring says. ``solver``: one already
     built for ``task`` (it is reused for the first attempt). ``near``: ``guess`` is a nearby
     NLP's optimum (IPOPT started near it: :data:`~orv_ocp.solve.NEAR_OPTIONS`); ``copy``: a
-    near-feasible point near this NLP's own (:data:`~orv_ocp.solve.COPY_OPTIONS`). ``beat``: the objective of a
-    verified optimum of ``task`` found otherwise (compare's other start): a first solve that
-    converges unverified above it is returned as it is, not refined (refining a coarse optimum
-    resolves the transients it cheated on, which costs; on compare_default's MVS its objective
-    rose from 4.46e-4 to 7.26e-4 against the other start's verified 3.86e-4)."""
+    near-feasible point near this NLP's own (:data:`~orv_ocp.solve.COPY_OPTIONS`). ``beat``:
+    the objective of a verified optimum of ``task`` found otherwise (compare's other start): a
+    first solve that converges unverified above it is returned as it is, not refined (refining
+    a coarse optimum resolves the transients it cheated on, which costs; on compare_default's
+    MVS its objective rose from 4.46e-4 to 7.26e-4 against the other start's verified 3.86e-4)."""
     started = time.perf_counter()
     solver = solver or Solver(task, options=options)
     log = []
