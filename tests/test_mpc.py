@@ -544,3 +544,16 @@ def test_a_step_function_of_another_horizon_is_refused():
     with pytest.raises(ValueError, match=r"step_function must take \(x, ref, w\) of sizes \(5, 5, 5\) .* "
                                          r"\(got \(5, 20, 20\) and \(1, 20, 1\)"):
         run_closed_loop(orv_ocp.from_dict(raw, source=PROBLEM), step_function=step)
+
+
+def test_a_reference_the_valve_cannot_feed_is_said_by_mpc_as_by_solve():
+    # a 1 L/min valve asked to follow a fast step: the flow check warns, as orv-ocp solve does
+    raw = copy.deepcopy(orv_ocp.load(PROBLEM).raw)
+    raw["valve"].pop("preset", None)
+    raw["valve"].update(rated_flow="1 L/min", rated_pressure_drop="70 bar", port_width="2 mm")
+    raw["mpc"] = {"duration": "20 ms", "reference": {
+        "kind": "steps", "times": ["0 s", "5 ms"], "values": ["60 N", "200 N"], "rise_time": "5 ms"}}
+    run = run_closed_loop(orv_ocp.from_dict(raw, source=PROBLEM))
+    assert any(w.startswith("the reference asks for more flow than the valve passes") for w in run.warnings)
+    # the shipped orv_mpc asks for no more than its valve passes
+    assert not [w for w in run_closed_loop(orv_ocp.load(PROBLEM)).warnings if "more flow" in w]

@@ -32,7 +32,7 @@ from ..reference import Reference, parse_reference, peak
 from ..simulate import bundle_integrator, run_integrator
 from ..sizing import Sizing, sizing
 from ..solve import SUCCESS, Solver
-from ..statics import check_reach, hold, rest_state
+from ..statics import check_reach, flow_warnings, hold, rest_state
 from ..sweep import apply
 from ..tasks import build_task, parse_settings
 from ..trajectory import Trajectory
@@ -387,6 +387,8 @@ def run_closed_loop(problem: Problem, *, solver: str | None = None,
                      step_times=np.array(times), qp_failures=len(failed), solver=mpc.solver,
                      sample_time=s.rti.sample_time, failed_steps=failed, plant=dict(s.plant or {}))
     run.warnings = physical_warnings(run, max_spool_rate=plant_problem.valve.max_spool_rate)
+    # what the reference asks of the valve, as a solve says it (more flow than it passes)
+    run.warnings += flow_warnings(mpc.model, s.reference, s.duration)
     run.sizing = sizing(run)
     run.warnings += run.sizing.warnings
     miss = tracking_warning(run)
