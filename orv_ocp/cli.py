@@ -94,7 +94,7 @@ def _warn(lines: Sequence[str], prefix: str = "") -> None:
 def _cmd_simulate(args) -> int:
     from .plots import BackgroundPlots, plot_run
     from .results import write_json
-    from .simulate import simulate
+    from .simulate import integrator_plugin, simulate
 
     problem = _load(args.problem)
     with BackgroundPlots(not args.no_plots) as plots:    # loads matplotlib meanwhile
@@ -104,7 +104,7 @@ def _cmd_simulate(args) -> int:
             write_json(args.out / "result.json", {
                 "problem": problem.name, "system": problem.system, "units": problem.units,
                 "command": "simulate", "status": str(exc), "success": False,
-                "solver": {"name": "idas" if problem.model().algebraics else "cvodes",
+                "solver": {"name": integrator_plugin(problem.model()),
                            "return_status": str(exc)},
                 "parameters": problem.parameters()})
             print(f"{PROG}: simulation failed: {exc}", file=sys.stderr)

@@ -26,6 +26,11 @@ from .trajectory import Trajectory
 from .validity import physical_warnings
 
 
+def integrator_plugin(model: BundleModel) -> str:
+    """The SUNDIALS integrator of a model: IDAS for a DAE (the chamber valve), CVODES for an ODE."""
+    return "idas" if model.algebraics else "cvodes"
+
+
 def bundle_integrator(model: BundleModel, name: str, grid, control, inputs: ca.SX, *,
                       time: ca.SX | None = None, rtol: float = 1e-8, atol: float = 1e-9,
                       quadratures: bool = True, max_steps: int = 500000,
@@ -70,7 +75,7 @@ def bundle_integrator(model: BundleModel, name: str, grid, control, inputs: ca.S
     span = times[-1] - t0
     if nz and span > LONG_SPAN:
         opts["first_time"] = FIRST_TIME / span
-    return ca.integrator(name, "idas" if nz else "cvodes", dae, t0, times, opts)
+    return ca.integrator(name, integrator_plugin(model), dae, t0, times, opts)
 
 
 #: A simulation is integrated on at least this many evenly spaced points (and checked there).
@@ -217,7 +222,7 @@ def simulate(problem: Problem | str | Path, *, rtol: float = 1e-8, atol: float =
     run = SimulationResult(model=model, t=grid, states=states[:, keep], controls=controls[:, keep],
                            energy_t={k: v[keep] for k, v in energy_t.items()},
                            algebraics=algebraics[:, keep], problem=problem, wall_time=wall,
-                           work_books=work, integrator="idas" if model.algebraics else "cvodes")
+                           work_books=work, integrator=integrator_plugin(model))
     run.warnings = physical_warnings(checked, max_spool_rate=problem.valve.max_spool_rate) + notes
     return run
 
@@ -277,7 +282,7 @@ def interval_errors(model: BundleModel, t_grid: np.ndarray, states: np.ndarray,
         dae["z"], dae["alg"] = za, model.alg(x, y, u) / ca.DM(model.alg_scale)
     opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 100000, "max_order": 2,
             "show_eval_warnings": False}
-    F = ca.integrator("interval", "idas" if nz else "cvodes", dae, 0.0, 1.0, opts)
+    F = ca.integrator("interval", integrator_plugin(model), dae, 0.0, 1.0, opts)
     N = len(t_grid) - 1
     scale = model.state_scale
     x0, U = np.asarray(states, float)[:, :N], np.asarray(controls, float)[:, :N]

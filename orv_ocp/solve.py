@@ -22,7 +22,7 @@ from .feedforward import feedforward_guess
 from .ipopt_check import check_ipopt_options
 from .physics.energy import ENERGY_KEYS, throttling_loss
 from .problem import Problem, as_problem
-from .simulate import replay
+from .simulate import integrator_plugin, replay
 from .sizing import Sizing, sizing
 from .tasks import Task, build_task
 from .trajectory import Trajectory, evaluate_signals
@@ -485,7 +485,7 @@ def verify_by_replay(sol: Solution, x0: np.ndarray) -> dict:
         "max_deviation": float(dev.max()), "force_rms": force_rms,
         "worst_state": model.state_names[i], "worst_time": float(sol.t[j]),
         "interval_deviation": per_interval.tolist(),
-        "integrator": "idas" if model.algebraics else "cvodes",
+        "integrator": integrator_plugin(model),
         "model": "the problem's own" if task.problem.smoothing_free else
                  "the problem's own (the NLP smoothed the sharp-edged valve)",
         "time_s": time.perf_counter() - start,

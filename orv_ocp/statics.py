@@ -125,9 +125,7 @@ def check_command_reach(model: BundleModel, reference: Reference, horizon: float
     if spool.velocity_controlled:
         return
     reach = spool.gain * command_bound
-    half_lap = 0.5 * model.valve.ports.lap
-    opens = np.array([model.valve.switch_point(k) + half_lap < reach if model.valve.kind == "orv"
-                      else half_lap < reach for k in range(model.units)])
+    opens = np.array([model.valve.supply_edge(k) < reach for k in range(model.units)])
     if opens.all():
         return
     t = fine_times(reference, horizon)

@@ -34,6 +34,12 @@ from .statics import (check_command_reach, check_reach, check_rest_contraction, 
 from .transcription import SCHEMES, DirectCollocation, OptimalControlProblem
 
 OBJECTIVES = ("force-tracking", "min-energy")
+INITIAL_STATES = ("reference", "rest")
+CROSSFLOW_GATES = ("smooth", "exact")
+#: ``[ocp] opening_smoothing`` at most this share of the port width.
+SMOOTHING_SHARE, SMOOTHING_RULE = 0.25, "between 0 and a quarter of [valve] port_width"
+#: ``[ocp] continuation``'s range (the stand-ins' widening factor).
+CONTINUATION_RANGE = (1.0, 1e4)
 #: rho of the elastic force band (min-energy), where the solve strategy makes the band elastic:
 #: the cost of missing the band by one force scale for the whole horizon, against an energy
 #: objective of order one (a few fillings of the bundle). An exact penalty binds the band
@@ -138,17 +144,12 @@ def parse_settings(problem: Problem, table: dict | None = None) -> OCPSettings:
     ref_peak = peak(reference, horizon)
     force_scale = sec.positive("force_scale", "force", max(ref_peak, 1.0))
     tolerance = sec.positive("tolerance", "force", 0.02 * max(ref_peak, 1.0))
-    initial = sec.choice("initial", ("reference", "rest"), "reference")
+    initial = sec.choice("initial", INITIAL_STATES, "reference")
     end_raw = sec.raw("end", {})
     if not isinstance(end_raw, dict):
         raise ProblemError(f"[ocp] end must be a table of state names to values (got {end_raw!r})")
     if end_raw:         # (read on loading like every key: the names and units now)
-        model = problem.model()
-        for name, value in end_raw.items():
-            if name not in model.state_names:
-                raise ProblemError(f"[ocp] end has an unknown state {name!r} (states: "
-                                   f"{', '.join(model.state_names)})")
-            Section("ocp.end", {name: value}).quantity(name, model.states[model.index(name)].dimension)
+        end_values(problem.model(), end_raw)
     pmin = sec.quantity("pressure_min", "pressure", None) if sec.has("pressure_min") else None
     pmax = sec.quantity("pressure_max", "pressure", None) if sec.has("pressure_max") else None
     if pmin is not None and pmax is not None and pmin >= pmax:
@@ -166,19 +167,20 @@ def parse_settings(problem: Problem, table: dict | None = None) -> OCPSettings:
         tolerance=tolerance, initial=initial, end=dict(end_raw),
         pressure_min=pmin, pressure_max=pmax,
         command_bound=sec.positive("command_bound", "dimensionless", 1.0),
-        crossflow_gate=sec.choice("crossflow_gate", ("smooth", "exact"), "smooth"),
+        crossflow_gate=sec.choice("crossflow_gate", CROSSFLOW_GATES, "smooth"),
         crossflow_width=sec.positive("crossflow_width", "length", problem.valve.crossflow_width),
         opening_smoothing=sec.quantity(
             "opening_smoothing", "length", 0.01 * problem.valve.port_width,
-            rule=lambda e: 0 <= e <= 0.25 * problem.valve.port_width,
-            rule_text="between 0 and a quarter of [valve] port_width"),
+            rule=lambda e: 0 <= e <= SMOOTHING_SHARE * problem.valve.port_width,
+            rule_text=SMOOTHING_RULE),
         verify_tolerance=sec.positive("verify_tolerance", "dimensionless", 0.1),
         feedforward=sec.boolean("feedforward", True),
         compile=sec.boolean("compile", True),
         solver=dict(solver),
         refinements=sec.integer("refinements", 2, minimum=0, maximum=6),
         continuation=sec.quantity("continuation", "dimensionless", CONTINUATION,
-                                  rule=lambda f: 1.0 <= f <= 1e4, rule_text="between 1 and 1e4"),
+                                  rule=lambda f: CONTINUATION_RANGE[0] <= f <= CONTINUATION_RANGE[1],
+                                  rule_text="between 1 and 1e4"),
         objective_scale=sec.positive("objective_scale", "dimensionless", 1.0),
     )
     sec.done()
@@ -190,8 +192,8 @@ def parse_settings(problem: Problem, table: dict | None = None) -> OCPSettings:
 _POSITIVE = ("horizon", "force_scale", "tolerance", "command_bound", "crossflow_width",
              "verify_tolerance", "objective_scale")
 _NONNEGATIVE = ("energy_weight", "rate_weight", "band_penalty")
-_CHOICES = {"objective": OBJECTIVES, "scheme": SCHEMES, "initial": ("reference", "rest"),
-            "crossflow_gate": ("smooth", "exact")}
+_CHOICES = {"objective": OBJECTIVES, "scheme": SCHEMES, "initial": INITIAL_STATES,
+            "crossflow_gate": CROSSFLOW_GATES}
 
 
 def check_settings(s: OCPSettings, problem: Problem) -> None:
@@ -220,9 +222,9 @@ def check_settings(s: OCPSettings, problem: Problem) -> None:
         value = getattr(s, key)
         if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
             refuse(key, value, f"a whole number from {low} to {high}")
-    if not 0 <= number("opening_smoothing") <= 0.25 * problem.valve.port_width:
-        refuse("opening_smoothing", s.opening_smoothing, "between 0 and a quarter of [valve] port_width")
-    if not 1.0 <= number("continuation") <= 1e4:
+    if not 0 <= number("opening_smoothing") <= SMOOTHING_SHARE * problem.valve.port_width:
+        refuse("opening_smoothing", s.opening_smoothing, SMOOTHING_RULE)
+    if not CONTINUATION_RANGE[0] <= number("continuation") <= CONTINUATION_RANGE[1]:
         refuse("continuation", s.continuation, "between 1 and 1e4")
     for key in ("pressure_min", "pressure_max"):
         if getattr(s, key) is not None:
@@ -258,9 +260,7 @@ class Task:
     warnings: list[str] = field(default_factory=list)
 
     def method(self) -> DirectCollocation:
-        s = self.settings
-        return DirectCollocation(intervals=s.intervals, degree=s.degree, scheme=s.scheme,
-                                 grid=None if s.grid is None else np.array(s.grid), hold=s.control_hold)
+        return collocation_method(self.settings)
 
     def reference_at(self, t) -> np.ndarray:
         return np.asarray(self.settings.reference(t), float)
@@ -278,6 +278,25 @@ class Task:
                 f"least-violating trajectory found misses it by up to {missed:.4g} N, at "
                 f"t = {t_grid[k + 1]:.4g} s, on {100 * share:.0f} % of the grid (widen "
                 f"[ocp] tolerance or ask for a slower reference)")
+
+
+def end_values(model: BundleModel, end: dict) -> dict[str, float]:
+    """``[ocp] end``'s values [SI] by state name; ProblemError for a state the model lacks or a
+    value not of the state's dimension."""
+    out = {}
+    for name, value in end.items():
+        if name not in model.state_names:
+            raise ProblemError(f"[ocp] end has an unknown state {name!r} (states: "
+                               f"{', '.join(model.state_names)})")
+        dimension = model.states[model.index(name)].dimension
+        out[name] = Section("ocp.end", {name: value}).quantity(name, dimension)
+    return out
+
+
+def collocation_method(s: OCPSettings) -> DirectCollocation:
+    """The transcription the settings ask for (grid, degree, scheme, refined control holds)."""
+    return DirectCollocation(intervals=s.intervals, degree=s.degree, scheme=s.scheme,
+                             grid=None if s.grid is None else np.array(s.grid), hold=s.control_hold)
 
 
 #: The reference's departure from its own interpolation through the NLP's points (grid and
@@ -354,8 +373,7 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
     check_reach(model, s.reference, s.horizon)
     check_command_reach(model, s.reference, s.horizon, s.command_bound)
     flow = (flow_warnings(model, s.reference, s.horizon) + _isotonic_warnings(model, s)
-            + _resolution_warnings(s, DirectCollocation(intervals=s.intervals, degree=s.degree,
-                                                        scheme=s.scheme, grid=s.grid)))
+            + _resolution_warnings(s, collocation_method(s)))
     x, z, u, r = model.x, model.z, model.u, ca.SX.sym("r")
     sig = model.signals(x=x, z=z, u=u)
     force = sig["force"]
@@ -387,12 +405,8 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
     terminal = terminal_lb = terminal_ub = None
     if s.end:
         rows, values = [], []
-        for name, value in s.end.items():
-            if name not in model.state_names:
-                raise ProblemError(f"[ocp] end has an unknown state {name!r} (states: "
-                                   f"{', '.join(model.state_names)})")
-            var = model.states[model.index(name)]
-            v = Section("ocp.end", {name: value}).quantity(name, var.dimension)
+        for name, v in end_values(model, s.end).items():
+            var, value = model.states[model.index(name)], s.end[name]
             i = model.index(name)
             if not x_lb[i] <= v <= x_ub[i]:
                 raise ProblemError(f"[ocp] end {name} = {value!r} must lie within the state's bounds, "

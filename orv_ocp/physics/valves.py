@@ -289,6 +289,10 @@ class Valve(ABC):
         return self.stroke
 
     @abstractmethod
+    def supply_edge(self, k: int) -> float:
+        """Spool position [m] (of unit k's spool) beyond which unit k's supply port opens."""
+
+    @abstractmethod
     def holding_spools(self, partial: int) -> list[float]:
         """Spool positions [m] that hold units before ``partial`` at supply, ``partial``
         closed, the rest at tank."""
@@ -339,6 +343,9 @@ class ORV(Valve):
         pairs = [self.ports.openings_at(spool[0] - self.switch_point(k)) for k in range(self.units)]
         return [p[0] for p in pairs], [p[1] for p in pairs]
 
+    def supply_edge(self, k: int) -> float:
+        return self.switch_point(k) + 0.5 * self.ports.lap
+
     def holding_spools(self, partial: int) -> list[float]:
         return [self.switch_point(partial)]
 
@@ -379,6 +386,9 @@ class MVS(Valve):
     def openings(self, spool: Sequence) -> tuple[list, list]:
         pairs = [self.ports.openings_at(spool[k]) for k in range(self.units)]
         return [p[0] for p in pairs], [p[1] for p in pairs]
+
+    def supply_edge(self, k: int) -> float:
+        return 0.5 * self.ports.lap
 
     def holding_spools(self, partial: int) -> list[float]:
         """Each valve where the ORV would put it, ``(partial - k)(w + lap)``, within its stroke (a
