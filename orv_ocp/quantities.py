@@ -55,6 +55,10 @@ def _where(section: str, key: str) -> str:
     return f"[{section}] {key}" if section else key
 
 
+#: No quantity of this model comes near this in SI units; beyond it products overflow.
+LARGEST = 1e30
+
+
 def to_si(value: Any, dimension: str, *, section: str, key: str) -> float:
     """Return ``value`` in SI units as a finite float.
 
@@ -80,6 +84,8 @@ def to_si(value: Any, dimension: str, *, section: str, key: str) -> float:
         number = float(value)
     if not math.isfinite(number):
         raise ProblemError(f"{where} must be finite (got {value!r})")
+    if abs(number) > LARGEST:        # (a radius of 1e154 m overflowed the FAM's area)
+        raise ProblemError(f"{where} must be at most {LARGEST:g} in SI units (got {value!r})")
     return number
 
 

@@ -54,3 +54,9 @@ def test_a_remembered_string_is_still_checked_for_its_dimension():
     to_si("3 mm", "length", section="t", key="k")
     with pytest.raises(ProblemError, match="its unit is not a pressure"):
         to_si("3 mm", "pressure", section="t", key="k")
+
+
+def test_a_quantity_too_large_for_the_model_is_refused():
+    # a FAM radius of 1.34e154 m (found by hypothesis) overflowed its area in float arithmetic
+    with pytest.raises(ProblemError, match=r"\[fam\] radius must be at most 1e\+30 in SI units"):
+        to_si(1.3407807929942597e154, "length", section="fam", key="radius")
