@@ -17,7 +17,7 @@ import numpy as np
 
 from .errors import SolveError
 from .capture import native_stderr_held
-from .simulate import bundle_integrator, run_integrator
+from .simulate import SAFE_ORDER, bundle_integrator, run_integrator
 from .statics import hold, rest_state
 from .tasks import Task
 from .transcription import CollocationNLP
@@ -141,11 +141,14 @@ def _law(task: Task, x, r, gain: float = PRESSURE_GAIN):
 def _closed_loop(task: Task, times: np.ndarray, targets: np.ndarray, gain: float) -> np.ndarray:
     model = task.model
     r = ca.SX.sym("r", targets.shape[0])
-    F = bundle_integrator(model, "feedforward", times, lambda x, t: _law(task, x, r, gain), r,
-                          rtol=1e-4, atol=1e-6, quadratures=False, quiet=True)
     x0, law = task.x0, ca.Function("law", [model.x, r], [_law(task, model.x, r, gain)])
     try:
         with native_stderr_held():      # (a failure is handled: the static states)
+            # (BDF order <= 2: at this loose tolerance order 5 saved no measurable time on 16
+            # battery cases, and it would move every guess, and with it IPOPT's paths)
+            F = bundle_integrator(model, "feedforward", times, lambda x, t: _law(task, x, r, gain),
+                                  r, rtol=1e-4, atol=1e-6, quadratures=False, quiet=True,
+                                  max_order=SAFE_ORDER)
             return run_integrator(model, F, x0, targets,
                                   np.array(law(x0, targets[:, 0])).ravel())["x"]
     except SolveError as exc:

@@ -26,6 +26,18 @@ from .trajectory import Trajectory
 from .validity import physical_warnings
 
 
+#: The BDF order's limit of every integrator here (the feedforward's loose one aside). At rtol 1e-8
+#: BDF of order up to 5 replays 1.1 to 2.9x faster than order 2 (median 1.7x over 46 problems: the
+#: battery's 40 and the shipped OCPs under their feedforward controls; none failed, states within
+#: 1.5e-4 of order 2's, scaled) and is the more accurate: figure2_chamber's supply energy is 1.1e-7
+#: off a 1e-11 run, order 2's 4.4e-6 (``benchmarks/integrator_order.py``).
+MAX_ORDER = 5
+#: ... and where an integrator of MAX_ORDER fails, it runs again at this order: BDF of order <= 2
+#: is A-stable (the hydraulic spring of a closed FAM on a mass is a stiff, lightly damped
+#: oscillation, on which BDF3-5 can fail their error tests).
+SAFE_ORDER = 2
+
+
 def integrator_plugin(model: BundleModel) -> str:
     """The SUNDIALS integrator of a model: IDAS for a DAE (the chamber valve), CVODES for an ODE."""
     return "idas" if model.algebraics else "cvodes"
@@ -35,7 +47,7 @@ def bundle_integrator(model: BundleModel, name: str, grid, control, inputs: ca.S
                       time: ca.SX | None = None, rtol: float = 1e-8, atol: float = 1e-9,
                       quadratures: bool = True, max_steps: int = 500000,
                       quiet: bool = False, books_controlled: bool = True,
-                      work_books: bool = False) -> ca.Function:
+                      work_books: bool = False, max_order: int = MAX_ORDER) -> ca.Function:
     """The model's stiff integrator over ``grid`` [s]: CVODES for an ODE, IDAS for a DAE (the
     chamber pressures as algebraic variables). ``control(x, t)`` gives u [SI] as an expression
     of the state, the time symbol ``time`` and the symbols ``inputs`` (the integrator's ``u``
@@ -44,9 +56,8 @@ def bundle_integrator(model: BundleModel, name: str, grid, control, inputs: ca.S
     residual divided by its scale; quadratures: the energy rates [W] (:data:`ENERGY_KEYS`),
     and with ``work_books`` those of :data:`WORK_BOOKS` after them (only where asked: under the
     error control their kinks change the steps, so a replay that verifies an optimum keeps its own).
-
-    BDF of order <= 2 is A-stable: the hydraulic spring of a closed FAM on a mass is a stiff,
-    lightly damped oscillation, on which BDF3-5 fail their error tests."""
+    ``max_order``: the BDF order's limit (:data:`MAX_ORDER`; :func:`run_robust` falls back to
+    :data:`SAFE_ORDER`)."""
     nx, nz = len(model.states), len(model.algebraics)
     zx, za = ca.SX.sym("zx", nx), ca.SX.sym("za", nz)
     S, Sz = ca.DM(model.state_scale), ca.DM(model.algebraic_scale)
@@ -65,7 +76,7 @@ def bundle_integrator(model: BundleModel, name: str, grid, control, inputs: ca.S
             dae["quad"] = ca.vertcat(                # them depend on how many were asked for)
                 sig["power"], ca.fmax(sig["load_power"], 0.0), ca.fmax(sig["power_supply"], 0.0),
                 ca.fmax(-sig["power_supply"], 0.0))
-    opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_steps, "max_order": 2}
+    opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_steps, "max_order": max_order}
     if quadratures:
         opts["quad_err_con"] = books_controlled
     if quiet:
@@ -90,6 +101,19 @@ LONG_SPAN = 10.0
 WORK_BOOKS = ("positive_work", "supply_drawn", "supply_returned")
 
 
+
+
+def run_robust(model: BundleModel, make, x0: np.ndarray, inputs: np.ndarray,
+               u0: np.ndarray) -> dict:
+    """:func:`run_integrator` on ``make(MAX_ORDER)`` (``make(max_order)`` builds the integrator
+    of :func:`bundle_integrator`), and where that fails on ``make(SAFE_ORDER)``. Raises
+    SolveError with the reason of the SAFE_ORDER run."""
+    try:
+        return run_integrator(model, make(MAX_ORDER), x0, inputs, u0)
+    except SolveError:
+        return run_integrator(model, make(SAFE_ORDER), x0, inputs, u0)
+
+
 def run_integrator(model: BundleModel, F: ca.Function, x0: np.ndarray, inputs: np.ndarray,
                    u0: np.ndarray) -> dict:
     """Call an integrator of :func:`bundle_integrator` from ``x0`` [SI] (the algebraic
@@ -111,14 +135,15 @@ def run_integrator(model: BundleModel, F: ca.Function, x0: np.ndarray, inputs: n
 
 def affine_integrator(model: BundleModel, grid: np.ndarray, *, rtol: float = 1e-8,
                       atol: float = 1e-9, books_controlled: bool = True,
-                      quiet: bool = False, work_books: bool = False) -> ca.Function:
+                      quiet: bool = False, work_books: bool = False,
+                      max_order: int = MAX_ORDER) -> ca.Function:
     """The integrator over ``grid`` [s] for controls affine in time, ``u(t) = c0 + c1 t`` with
     (c0, c1) piecewise constant between grid points (the integrator's ``u`` input)."""
     nu = len(model.controls)
     c, t = ca.SX.sym("c", 2 * nu), ca.SX.sym("t")
     return bundle_integrator(model, "plant", grid, lambda x, time: c[:nu] + c[nu:] * time, c,
                              time=t, rtol=rtol, atol=atol, books_controlled=books_controlled,
-                             quiet=quiet, work_books=work_books)
+                             quiet=quiet, work_books=work_books, max_order=max_order)
 
 
 def integrate(model: BundleModel, x0: np.ndarray, grid: np.ndarray, coeffs: np.ndarray, *,
@@ -127,20 +152,22 @@ def integrate(model: BundleModel, x0: np.ndarray, grid: np.ndarray, coeffs: np.n
     """Integrate from ``x0`` [SI] over ``grid``; ``coeffs`` (2 nu, N): column k holds (c0, c1)
     of the control on (grid[k-1], grid[k]]. Returns states (nx, N) and algebraic variables
     (nz, N) [SI] and the energy books accumulated at every grid point (len(ENERGY_KEYS), N) [J],
-    then, with ``work_books``, those of :data:`WORK_BOOKS` (3, N) [J]. Where the integrator fails with the books
-    under its error control, the run is integrated again with the states alone controlled (a
-    note in ``notes``: a 3-unit MVS on a sharp seed valve met a NaN in the step the compression
-    book's control chose, and runs without it)."""
+    then, with ``work_books``, those of :data:`WORK_BOOKS` (3, N) [J]. BDF up to
+    :data:`MAX_ORDER`, else :data:`SAFE_ORDER` (:func:`run_robust`). Where the integrator fails
+    with the books under its error control, the run is integrated again with the states alone
+    controlled (a note in ``notes``: a 3-unit MVS on a sharp seed valve met a NaN in the step
+    the compression book's control chose, and runs without it)."""
     nu = len(model.controls)
     u0 = coeffs[:nu, 1] + coeffs[nu:, 1] * grid[0] if coeffs.shape[1] > 1 else coeffs[:nu, 0]
     try:
         with native_stderr_held():       # (CasADi's NaN warning of a failure handled here)
-            out = run_integrator(model, affine_integrator(model, grid, rtol=rtol, atol=atol,
-                                                          work_books=work_books), x0, coeffs, u0)
+            out = run_robust(model, lambda order: affine_integrator(
+                model, grid, rtol=rtol, atol=atol, work_books=work_books, max_order=order),
+                x0, coeffs, u0)
     except SolveError as exc:
         # (quiet: the NaN the first attempt met is met again, and each is a warning line)
         F = affine_integrator(model, grid, rtol=rtol, atol=atol, books_controlled=False,
-                              quiet=True, work_books=work_books)
+                              quiet=True, work_books=work_books, max_order=SAFE_ORDER)
         try:
             out = run_integrator(model, F, x0, coeffs, u0)
         except SolveError:
@@ -280,9 +307,9 @@ def interval_errors(model: BundleModel, t_grid: np.ndarray, states: np.ndarray,
     dae = {"x": zx, "p": p, "ode": h * model.ode(x, y, u) / S}
     if nz:
         dae["z"], dae["alg"] = za, model.alg(x, y, u) / ca.DM(model.alg_scale)
-    opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 100000, "max_order": 2,
-            "show_eval_warnings": False}
-    F = ca.integrator("interval", integrator_plugin(model), dae, 0.0, 1.0, opts)
+    opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 100000, "show_eval_warnings": False}
+    F = {order: ca.integrator("interval", integrator_plugin(model), dae, 0.0, 1.0,
+                              {**opts, "max_order": order}) for order in (MAX_ORDER, SAFE_ORDER)}
     N = len(t_grid) - 1
     scale = model.state_scale
     x0, U = np.asarray(states, float)[:, :N], np.asarray(controls, float)[:, :N]
@@ -290,10 +317,12 @@ def interval_errors(model: BundleModel, t_grid: np.ndarray, states: np.ndarray,
     z0 = model.solve_algebraic(x0, U) / model.algebraic_scale[:, None] if nz else None
     errors = np.full(N, np.inf)
     for k in range(N):      # one by one: a failing interval is itself the finding
-        try:
-            out = F(x0=x0[:, k] / scale, z0=z0[:, k] if nz else [], p=params[:, k])
-        except RuntimeError:
-            continue
-        err = float(np.max(np.abs(np.array(out["xf"]).ravel() - states[:, k + 1] / scale)))
-        errors[k] = err if np.isfinite(err) else np.inf
+        for order in (MAX_ORDER, SAFE_ORDER):
+            try:
+                out = F[order](x0=x0[:, k] / scale, z0=z0[:, k] if nz else [], p=params[:, k])
+            except RuntimeError:
+                continue
+            err = float(np.max(np.abs(np.array(out["xf"]).ravel() - states[:, k + 1] / scale)))
+            errors[k] = err if np.isfinite(err) else np.inf
+            break
     return errors

@@ -180,3 +180,40 @@ def test_a_long_chamber_simulation_finds_its_consistent_start():
     raw["simulate"] = {"duration": "1000 s", "spool_rate": "0.004 mm/s", "samples": 201}
     run = orv_ocp.simulate(orv_ocp.from_dict(raw))
     assert run.to_json()["solver"]["name"] == "idas" and run.energy["supply"] > 0
+
+
+def test_bdf_up_to_order_5_is_the_more_accurate_and_order_2_is_the_fallback():
+    # at the same tolerances BDF up to order 5 (MAX_ORDER) lands nearer a 1e-11 run than BDF2
+    # (figure2_chamber's supply energy: 1e-7 against 4.4e-6 relative, measured)
+    import importlib
+    sim = importlib.import_module("orv_ocp.simulate")
+    problem = orv_ocp.load(PROBLEMS / "figure2_chamber.toml")
+    exact = orv_ocp.simulate(problem, rtol=1e-11, atol=1e-12).energy["supply"]
+    high = orv_ocp.simulate(problem).energy["supply"]
+    sim_max = sim.MAX_ORDER
+    try:
+        sim.MAX_ORDER = sim.SAFE_ORDER
+        low = orv_ocp.simulate(problem).energy["supply"]
+    finally:
+        sim.MAX_ORDER = sim_max
+    assert abs(high - exact) < 0.1 * abs(low - exact)
+    assert abs(high - exact) < 1e-6 * exact
+    # an integrator that fails at MAX_ORDER runs again at SAFE_ORDER (and only then)
+    model = problem.model()
+    grid = np.linspace(0.0, 0.05, 11)
+    coeffs = np.zeros((2, len(grid)))
+    coeffs[0] = 1e-3                      # the spool ramps open at 1 mm/s
+    x0 = model.state_vector(spool=[0.0], pressure=[0.0, 0.0],
+                            contraction=model.rest_contraction(np.zeros(2)))
+    asked = []
+
+    def make(order):
+        asked.append(order)
+        steps = 1 if order == sim.MAX_ORDER else 500000     # (one step: it fails)
+        c = ca.SX.sym("c", 2)
+        return sim.bundle_integrator(model, "plant", grid, lambda x, t: c[:1], c,
+                                     max_steps=steps, max_order=order)
+
+    out = sim.run_robust(model, make, x0, coeffs, coeffs[:1, 1])
+    assert asked == [sim.MAX_ORDER, sim.SAFE_ORDER]
+    assert np.all(np.isfinite(out["x"])) and out["x"][0, -1] == pytest.approx(5e-5, rel=1e-6)

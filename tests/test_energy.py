@@ -100,9 +100,13 @@ def test_one_sided_books_are_integrated_whatever_the_sample_count():
     assert s["supply_drawn"] - s["supply_returned"] == pytest.approx(s["supply"], rel=1e-6, abs=1e-9)
 
 
-def test_a_run_the_books_error_control_fails_is_integrated_without_it(capfd):
+def test_a_run_the_books_error_control_fails_is_integrated_without_it(capfd, monkeypatch):
     # a 3-unit MVS on a sharp seed valve: with the compression book under CVODES's error
-    # control a step met a NaN (CV_REPTD_RHSFUNC_ERR); the states alone controlled, it runs
+    # control a BDF2 step met a NaN (CV_REPTD_RHSFUNC_ERR); the states alone controlled, it runs.
+    # (BDF up to order 5, the default, runs it with the books controlled: checked at the end)
+    import importlib
+    simulate_module = importlib.import_module("orv_ocp.simulate")
+    monkeypatch.setattr(simulate_module, "MAX_ORDER", simulate_module.SAFE_ORDER)
     points = [[0.0, 3.80e-05, 4.36e-05, 1.0121e-03], [0.025, -1.4083e-03, 1.2785e-03, 7.331e-04],
               [0.05, 1.1484e-03, -1.2335e-03, 1.2095e-03], [0.075, -1.2347e-03, -1.6738e-03, 1.4209e-03],
               [0.1, 1.4451e-03, 1.5061e-03, -1.124e-04], [0.125, -9.038e-04, -1.9716e-03, 5.829e-04],
@@ -119,3 +123,7 @@ def test_a_run_the_books_error_control_fails_is_integrated_without_it(capfd):
                                        "error control on them")
     assert abs(balance_residual(run.energy)) < 1e-9 * run.energy["supply"]
     assert "NaN detected" not in capfd.readouterr().err
+    monkeypatch.undo()
+    default = orv_ocp.simulate(problem)
+    assert not default.warnings
+    assert default.energy["supply"] == pytest.approx(run.energy["supply"], rel=1e-5)

@@ -29,7 +29,7 @@ from ..physics.bundle import BundleModel
 from ..physics.energy import ENERGY_KEYS
 from ..problem import Problem, as_problem, from_dict
 from ..reference import Reference, parse_reference, peak
-from ..simulate import bundle_integrator, run_integrator
+from ..simulate import bundle_integrator, run_robust
 from ..sizing import Sizing, sizing
 from ..solve import SUCCESS, Solver
 from ..statics import check_reach, flow_warnings, hold, rest_state
@@ -109,11 +109,17 @@ def plant_step(model: BundleModel, h: float, *, rtol: float = 1e-7, atol: float 
     chamber-fed valve's DAE, from algebraic variables consistent with x0 and u):
     ``step(x0, u) -> (x(h) [SI], the energy books over the sample [J])``."""
     u = ca.SX.sym("u", len(model.controls))
-    F = bundle_integrator(model, "plant", h, lambda x, t: u, u, rtol=rtol, atol=atol)
+    built = {}
+
+    def make(order):
+        if order not in built:
+            built[order] = bundle_integrator(model, "plant", h, lambda x, t: u, u, rtol=rtol,
+                                             atol=atol, max_order=order)
+        return built[order]
 
     def step(x0, u0):
         u0 = np.asarray(u0, float).ravel()
-        out = run_integrator(model, F, np.asarray(x0, float).ravel(), u0[:, None], u0)
+        out = run_robust(model, make, np.asarray(x0, float).ravel(), u0[:, None], u0)
         return out["x"][:, -1], out["q"][:, -1]
 
     return step
