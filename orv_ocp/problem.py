@@ -521,10 +521,11 @@ def _load(sec: Section, fams, supply_pressure: float) -> LoadSpec:
         return LoadSpec(kind)
     if kind == "isometric":
         shortest = min(f.length * f.max_strain for f in fams)
-        longest = min(f.length for f in fams)
-        x0 = sec.quantity("contraction", "length", rule=lambda x: -longest < x < shortest,
-                          rule_text=f"between -length and the zero-force contraction "
-                                    f"({shortest:.4g} m)")
+        stretch = max(f.length * f.min_strain for f in fams)
+        x0 = sec.quantity("contraction", "length", rule=lambda x: stretch < x < shortest,
+                          rule_text=f"between the stretch limit l0 (1 - 1/cos(braid_angle)) "
+                                    f"({stretch:.4g} m: the braid's fibres straight, no volume) "
+                                    f"and the zero-force contraction ({shortest:.4g} m)")
         sec.done()
         return LoadSpec(kind, contraction=x0)
     spec = LoadSpec(kind, mass=sec.positive("mass", "mass"),

@@ -110,6 +110,11 @@ def check_rest_contraction(model: BundleModel, contraction: float, start: str) -
     if v.lower <= contraction <= v.upper:
         return
     load = model.load
+    if not np.isfinite(contraction):
+        raise ProblemError(f"[load] preload = {load.preload:.4g} N with stiffness = "
+                           f"{load.stiffness:.4g} N/m has no rest {start}: no contraction in the "
+                           f"FAMs' range {v.lower * 1e3:.4g} to {v.upper * 1e3:.4g} mm balances it "
+                           f"(the units' pressure must be able to hold the preload)")
     raise ProblemError(f"[load] preload = {load.preload:.4g} N with stiffness = {load.stiffness:.4g} N/m "
                        f"puts the plate at rest at a contraction of {contraction * 1e3:.4g} mm "
                        f"{start}, outside the FAMs' range {v.lower * 1e3:.4g} to "

@@ -7,7 +7,10 @@ numbers are still the model's, but they describe no physical bundle there):
 - a spool beyond its stroke (the valve's physical range; an OCP's bounds keep it inside, a
   prescribed simulation may not);
 - a spool faster than the valve's ``max_spool_rate`` [m/s]: the ideal spool's velocity (its
-  control) or a dynamic spool's velocity state.
+  control) or a dynamic spool's velocity state;
+- a moving load's plate beyond the FAMs' range (the model's bounds on the contraction): past the
+  zero-force contraction a FAM would push, past its stretch limit (its fibres straight) its
+  volume would be negative.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ def physical_warnings(run: Trajectory, *, max_spool_rate: float | None = None) -
     """One line per violated check on ``run`` (see the module docstring); [] when valid.
     ``max_spool_rate`` [m/s]: the spool speed limit (None: not checked)."""
     lines = [_cavitation(run), _stroke(run),
-             _speed(run, max_spool_rate) if max_spool_rate is not None else ""]
+             _speed(run, max_spool_rate) if max_spool_rate is not None else "", _fam_range(run)]
     return [line for line in lines if line]
 
 
@@ -112,3 +115,21 @@ def _speed(run: Trajectory, limit: float) -> str:
     row, i, when, count = found
     return (f"spool faster than max_spool_rate: {_spool_names(len(speed))[row]} moves at "
             f"{speed[row, i]:.4g} m/s from t = {when:.4g} s, above {limit:.4g} m/s{_others(count)}")
+
+
+def _fam_range(run: Trajectory) -> str:
+    model = run.model
+    if "contraction" not in model.state_names:
+        return ""
+    v = model.states[model.index("contraction")]
+    x = np.atleast_2d(run.states[model.index("contraction")])
+    beyond = np.maximum(x - v.upper, v.lower - x)
+    found = _worst(beyond, beyond > STROKE_SLACK * v.scale, run.t)
+    if found is None:
+        return ""
+    _, i, when, _ = found
+    side = ("a FAM would push there" if x[0, i] > v.upper else
+            "a FAM's braid would have to stretch there (its volume below 0)")
+    return (f"contraction beyond the FAMs' range: the plate reaches {x[0, i] * 1e3:.4g} mm from "
+            f"t = {when:.4g} s, the range is {v.lower * 1e3:.4g} to {v.upper * 1e3:.4g} mm: "
+            f"{side}, the results there are not physical")

@@ -3,6 +3,8 @@ the whole horizon (refused before solving)."""
 
 import json
 import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -10,6 +12,7 @@ import pytest
 import orv_ocp
 from orv_ocp import ProblemError
 from orv_ocp.cli import main
+from orv_ocp.physics.fam import TonduLopezFAM
 from orv_ocp.reference import Sine, Steps, Table, fine_times
 from orv_ocp.statics import check_reach, force_range, static_reach
 from orv_ocp.tasks import build_task
@@ -270,3 +273,48 @@ def test_a_preload_no_unit_balances_within_the_fams_range_is_refused():
                                            r"puts the plate at rest at a contraction of 100 mm at "
                                            r"\[simulate\]'s initial_pressure, outside the FAMs' range"):
         orv_ocp.simulate(orv_ocp.from_dict(raw))
+
+
+def test_a_plate_carried_past_the_zero_force_contraction_is_flagged():
+    # 20 kg on a soft spring, undamped: the plate overshoots where the FAM's force vanishes,
+    # and the Tondu-Lopez force there turns negative (a FAM that pushes)
+    p = orv_ocp.from_dict({
+        "system": "orv", "units": 1, "supply": {"pressure": "0.6 MPa"}, "valve": {"preset": "moog_g771"},
+        "load": {"kind": "mass-spring", "mass": "20 kg", "stiffness": "100 N/m", "damping": "0 N s/m"},
+        "simulate": {"duration": "1 s", "spool_points": [[0, 0.0], [0.01, 0.002], [1, 0.002]]}})
+    run = orv_ocp.simulate(p)
+    line = [w for w in run.warnings if w.startswith("contraction beyond the FAMs' range")]
+    x_max = p.model().fams[0].length * p.model().fams[0].max_strain
+    assert np.max(run.states[run.model.index("contraction")]) > x_max
+    assert line and "a FAM would push there" in line[0] and "62.32 mm" in line[0]
+    # a gentle spring keeps it inside: no such line
+    p.raw["load"]["stiffness"] = "20000 N/m"
+    p.raw["load"]["damping"] = "2000 N s/m"
+    quiet = orv_ocp.simulate(orv_ocp.from_dict(p.raw))
+    assert not [w for w in quiet.warnings if w.startswith("contraction beyond")]
+
+
+def test_fibre_stretch_limit_bounds_the_contraction():
+    # V = pi r0^2 l0 (1 - eps) (b - a (1 - eps)^2 / 3) vanishes where 1 - eps = 1 / cos(alpha0)
+    fam = TonduLopezFAM(braid_angle=np.radians(20.0), radius=4.76e-3, length=0.2)
+    assert fam.volume(fam.min_strain) == pytest.approx(0.0, abs=1e-18)
+    assert fam.volume(fam.min_strain + 1e-3) > 0 > fam.volume(fam.min_strain - 1e-3)
+    assert fam.min_strain == pytest.approx(-0.0642, abs=1e-4)
+
+
+@pytest.mark.parametrize("load, message", [
+    ({"kind": "isometric", "contraction": "-20 mm"},          # past 20 deg's -12.84 mm
+     "[load] contraction must be between the stretch limit"),
+    ({"kind": "mass-spring", "mass": "1 kg", "stiffness": "0 N/m", "preload": "-300 N"},
+     "[load] preload = -300 N with stiffness = 0 N/m has no rest"),     # isotonic, units at tank
+])
+def test_a_start_outside_the_fams_range_is_refused(tmp_path, load, message):
+    text = (f'system = "mvs"\nunits = 2\n[supply]\npressure = "0.6 MPa"\n[valve]\npreset = "moog_g771"\n[fam]\nbraid_angle = "20 deg"\n'
+            f'[load]\n' + "".join(f'{k} = "{v}"\n' for k, v in load.items()) +
+            '[simulate]\nduration = "0.5 s"\nspool_points = [[0, 0.0, 0.0], [0.1, 0.002, 0.002]]\n')
+    path = tmp_path / "p.toml"
+    path.write_text(text)
+    proc = subprocess.run([sys.executable, "-m", "orv_ocp.cli", "simulate", str(path), "--out",
+                           str(tmp_path / "o"), "--no-plots"], capture_output=True, text=True)
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1

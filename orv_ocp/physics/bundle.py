@@ -13,6 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Sequence
 
+import math
+
 import casadi as ca
 import numpy as np
 
@@ -161,7 +163,9 @@ class BundleModel:
         states += [Variable(f"pressure_{k + 1}", "Pa", ps, p_lo, p_hi) for k in range(self.units)]
         length, longest = min(f.length for f in fams), max(f.length for f in fams)
         mech_scale = {"contraction": 0.05 * longest, "velocity": 0.5 * longest}
-        mech_bounds = {"contraction": (-0.5 * length, min(f.length * f.max_strain for f in fams)),
+        # (stretched no further than any FAM's fibres allow, nor than half its length)
+        stretch = max(-0.5 * length, max(f.length * f.min_strain for f in fams))
+        mech_bounds = {"contraction": (stretch, min(f.length * f.max_strain for f in fams)),
                        "velocity": (-np.inf, np.inf)}
         states += [Variable(name, UNITS_OF[name], mech_scale[name], *mech_bounds[name])
                    for name in load.state_names]
@@ -303,15 +307,18 @@ class BundleModel:
 
     def rest_contraction(self, pressure: Sequence[float]) -> float:
         """Contraction [m] at which a mass-spring load is in static equilibrium with the units at
-        ``pressure`` [Pa]: sum_k F_k(P_k, x) = F_0 + k x (Newton's method; 0 for other loads)."""
+        ``pressure`` [Pa]: sum_k F_k(P_k, x) = F_0 + k x (Newton's method; 0 for other loads).
+        NaN where no contraction balances the load (an isotonic preload with every unit at
+        tank: no force at any contraction); ``check_rest_contraction`` refuses it."""
         if "contraction" not in self.load.state_names:
             return 0.0
         xs = ca.SX.sym("xs")
         residual = sum(f.force(p, xs / f.length) for f, p in zip(self.fams, pressure)) \
             - self.load.external_force(xs, 0.0)
-        if not ca.depends_on(residual, xs) or float(ca.substitute(ca.jacobian(residual, xs), xs, 0)) == 0.0:
-            return 0.0
         g = ca.Function("g", [xs], [residual, ca.jacobian(residual, xs)])
+        # (a force's size to compare the residual with: the preload, and each unit's force)
+        size = abs(float(self.load.external_force(0.0, 0.0))) + sum(
+            abs(p) * f.area * (f.a + f.b) for f, p in zip(self.fams, pressure)) + 1e-9
         guess = 0.0
         for _ in range(50):
             r, dr = (float(v) for v in g(guess))
@@ -321,4 +328,4 @@ class BundleModel:
             guess -= step
             if abs(step) < 1e-15:
                 break
-        return guess
+        return guess if abs(float(g(guess)[0])) <= 1e-9 * size else math.nan

@@ -45,6 +45,13 @@ class TonduLopezFAM:
         """Strain at which the force vanishes, 1 - 1/(sqrt(3) cos alpha0) [-]."""
         return 1.0 - 1.0 / (math.sqrt(3.0) * math.cos(self.braid_angle))
 
+    @property
+    def min_strain(self) -> float:
+        """The most a FAM stretches, 1 - 1/cos alpha0 [-] (negative): there its braid's fibres
+        lie straight along the axis and the volume is 0 (-19.2 % at 33 deg, -6.4 % at 20 deg);
+        further, the fibres themselves would have to stretch."""
+        return 1.0 - 1.0 / math.cos(self.braid_angle)
+
     def volume(self, eps):
         """Bladder volume V(eps) [m^3] (seed eq. 6), pi r0^2 l0 at eps = 0."""
         r = 1.0 - eps
