@@ -42,6 +42,9 @@ FLUIDS = ("liquid", "air")
 AIR_DEFAULTS = {"temperature": "20 degC", "polytropic_exponent": 1.0,
                 "atmosphere": STANDARD_ATMOSPHERE}
 LIQUID_ONLY_FLUID = ("bulk_modulus", "compressibility")
+#: Air's critical temperature [K] (nitrogen's 126.2 K, oxygen's 154.6 K): the ideal gas of MODEL.md 8
+#: holds well above it, and below it air condenses at the pressures a FAM works at.
+AIR_CRITICAL_TEMPERATURE = 132.5
 AIR_ONLY_FLUID = ("temperature", "polytropic_exponent", "atmosphere")
 LIQUID_ONLY_VALVE = ("rated_flow", "rated_pressure_drop", "regularisation_pressure")
 AIR_ONLY_VALVE = ("sonic_conductance", "critical_pressure_ratio")
@@ -333,9 +336,11 @@ def _with_tasks(problem: Problem) -> Problem:
 
             plant = {k: v for k, v in problem.raw.items() if k != "mpc"}
             try:
-                from_dict(apply(plant, mpc.plant, "mpc.plant"), source=problem.source)
+                from_dict(apply(plant, mpc.plant, "mpc.plant", "the problem"), source=problem.source)
             except ProblemError as exc:
-                raise ProblemError(f"[mpc.plant] {exc}") from None
+                said = str(exc)
+                raise ProblemError(said if said.startswith("[mpc.plant]") else
+                                   f"[mpc.plant] {said}") from None
     return replace(problem, ocp=ocp, mpc=mpc) if ocp or mpc else problem
 
 
@@ -362,7 +367,11 @@ def _fluid(fluid: Section) -> tuple[float | None, Air | None]:
         fluid.read.update(LIQUID_ONLY_FLUID)      # a liquid preset's defaults do not apply
         air = Air(
             temperature=fluid.quantity("temperature", "temperature", AIR_DEFAULTS["temperature"],
-                                       rule=lambda t: t > 0, rule_text="above 0 K"),
+                                       rule=lambda t: t > AIR_CRITICAL_TEMPERATURE,
+                                       rule_text=f"above air's critical temperature, "
+                                                 f"{AIR_CRITICAL_TEMPERATURE:g} K (below it the "
+                                                 f"gas condenses under pressure; a bare number "
+                                                 f"is kelvin)"),
             polytropic_exponent=fluid.quantity(
                 "polytropic_exponent", "dimensionless", AIR_DEFAULTS["polytropic_exponent"],
                 rule=lambda n: 1.0 <= n <= 1.4,

@@ -165,7 +165,7 @@ def _between_grid_points(sol: Solution) -> str:
             f"{sol.t[k]:.4g} s): raise [ocp] intervals for a band that holds throughout")
 
 
-def _shaped(name: str, value, shape: tuple[int, ...], note: str = "") -> np.ndarray:
+def shaped(name: str, value, shape: tuple[int, ...], note: str = "") -> np.ndarray:
     """``value`` as a float array of ``shape``; ValueError naming the argument otherwise."""
     try:
         array = np.asarray(value, float)
@@ -314,8 +314,8 @@ class Solver:
         called = time.perf_counter()
         task, nlp = self.task, self.nlp
         N, d, nr = nlp.layout.intervals, nlp.layout.degree, task.ocp.r_size
-        x0 = task.x0 if x0 is None else _shaped("x0", x0, (task.ocp.nx,))
-        u_prev = np.zeros(task.ocp.nu) if u_prev is None else _shaped("u_prev", u_prev, (task.ocp.nu,))
+        x0 = task.x0 if x0 is None else shaped("x0", x0, (task.ocp.nx,))
+        u_prev = np.zeros(task.ocp.nu) if u_prev is None else shaped("u_prev", u_prev, (task.ocp.nu,))
         if reference is None:
             rc, rg = self.reference_samples()
         else:
@@ -323,8 +323,8 @@ class Solver:
                 raise ValueError(f"reference must be (F_ref at the collocation points ({nr}, {N}, "
                                  f"{d}), at the grid points t_1..t_N ({nr}, {N})) (got "
                                  f"{type(reference).__name__})")
-            rc = _shaped("reference[0]", reference[0], (nr, N, d))
-            rg = _shaped("reference[1]", reference[1], (nr, N))
+            rc = shaped("reference[0]", reference[0], (nr, N, d))
+            rg = shaped("reference[1]", reference[1], (nr, N))
         p = nlp.parameters(x0, u_prev, rc, rg)
         guess_time = 0.0
         if warm_start is not None:
@@ -335,10 +335,10 @@ class Solver:
             for key, size in (("x0", len(nlp.lbw)), ("lam_x0", len(nlp.lbw)),
                               ("lam_g0", len(nlp.lbg))):
                 if key in args:
-                    args[key] = _shaped(f"warm_start[{key!r}]", args[key], (size,),
+                    args[key] = shaped(f"warm_start[{key!r}]", args[key], (size,),
                                         note="of an NLP with this Solver's grid")
         elif guess is not None:
-            args = {"x0": _shaped("guess", guess, (len(nlp.lbw),), note="(this NLP's decision "
+            args = {"x0": shaped("guess", guess, (len(nlp.lbw),), note="(this NLP's decision "
                                                                          "vector: Solver.pack)")}
         else:
             w0, guess_time = self.initial_guess()

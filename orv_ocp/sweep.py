@@ -31,13 +31,14 @@ import sys
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from .errors import ProblemError
+from .errors import ProblemError, SolveError
 from .physics.energy import ENERGY_KEYS
 from .threads import single_threaded
 
@@ -184,9 +185,9 @@ def load_sweep(path: str | Path) -> Sweep:
     return sweep
 
 
-def apply(base: dict, params: dict, where: str = "grid") -> dict:
+def apply(base: dict, params: dict, where: str = "grid", of: str = "the base problem") -> dict:
     """The base problem table with ``params`` (dotted keys) set; an MVS case drops the ORV-only
-    ``valve.crossflow``. ``where`` names the table of ``params`` in errors."""
+    ``valve.crossflow``. ``where`` names the table of ``params`` in errors, ``of`` the base."""
     raw = copy.deepcopy(base)
     for dotted, value in params.items():
         parts = dotted.split(".")
@@ -194,7 +195,7 @@ def apply(base: dict, params: dict, where: str = "grid") -> dict:
         for part in parts[:-1]:
             node = node.setdefault(part, {})
             if not isinstance(node, dict):
-                raise ProblemError(f"[{where}] {dotted}: {part} is not a table in the base problem")
+                raise ProblemError(f"[{where}] {dotted}: {part} is not a table in {of}")
         node[parts[-1]] = value
     if raw.get("system") == "mvs" and isinstance(raw.get("valve"), dict):
         raw["valve"].pop("crossflow", None)
@@ -241,7 +242,7 @@ def _same_sweep(record: Path, sweep: Sweep) -> None:
         written = None
     if written != sweep.fingerprint:
         raise ProblemError(f"{record.parent / 'results.csv'} was written by another sweep (its base "
-                           f"problem or grid differs: fingerprint {str(written)[:12]} against "
+                           f"problem, its grid or a CSV file they read differs: fingerprint {str(written)[:12]} against "
                            f"{sweep.fingerprint[:12]}); choose another --out")
 
 
@@ -463,6 +464,7 @@ def run_sweep(sweep: Sweep, out: Path, *, workers: int = 1, scheduler: str | Non
     a bar on a terminal, a line per case otherwise. Nothing is written before the workers (or
     the Dask scheduler) can be had."""
     results = ResultsFile(Path(out) / "results.csv", sweep.columns, resume=resume)
+    written = len(results.done)
     if results.path.exists():     # (checked before anything is written: a refusal changes nothing)
         _same_sweep(Path(out) / SWEEP_RECORD, sweep)
     todo = [(sweep.base, str(sweep.base_dir), cid, params) for cid, params in sweep.cases()
@@ -476,10 +478,17 @@ def run_sweep(sweep: Sweep, out: Path, *, workers: int = 1, scheduler: str | Non
         try:
             for row in stream:
                 results.append(row)
+                written += 1
                 if report is not None:
                     report.update(row)
                 if on_row is not None:
                     on_row(row)
+        except BrokenProcessPool:
+            # (a worker killed from outside, out of memory or crashed in native code: which
+            # case it was solving is not known, so no case gets its row)
+            raise SolveError(f"a worker process ended abruptly (killed, out of memory, or a crash "
+                             f"in native code): {written} of {len(sweep.cases())} cases are in "
+                             f"{results.path}; --resume runs the rest") from None
         finally:
             stream.close()          # on an error or an interrupt: the workers stop now
     finally:

@@ -326,6 +326,16 @@ def _resolution_warnings(s: OCPSettings, method: DirectCollocation) -> list[str]
             f"(intervals up to {longest:.4g} s: raise [ocp] intervals)"]
 
 
+def _ignored_weight(s: OCPSettings) -> list[str]:
+    """``energy_weight`` is force-tracking's weight on the supply energy: with min-energy, whose
+    objective is that energy itself, it does nothing (a warning: a sweep over ``ocp.objective``
+    keeps its base's weight)."""
+    if s.objective == "min-energy" and s.energy_weight:
+        return [f"[ocp] energy_weight = {s.energy_weight:g} is ignored: objective = \"min-energy\" "
+                f"minimises the supply energy itself"]
+    return []
+
+
 def _isotonic_warnings(model: BundleModel, s: OCPSettings) -> list[str]:
     """An isotonic load (mass-spring, stiffness 0) holds only its preload at rest: a reference
     away from it moves the plate on (a lift accelerates, then brakes), and an initial state
@@ -373,7 +383,7 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
     check_reach(model, s.reference, s.horizon)
     check_command_reach(model, s.reference, s.horizon, s.command_bound)
     flow = (flow_warnings(model, s.reference, s.horizon) + _isotonic_warnings(model, s)
-            + _resolution_warnings(s, collocation_method(s)))
+            + _resolution_warnings(s, collocation_method(s)) + _ignored_weight(s))
     x, z, u, r = model.x, model.z, model.u, ca.SX.sym("r")
     sig = model.signals(x=x, z=z, u=u)
     force = sig["force"]

@@ -475,6 +475,28 @@ def test_mpc_and_codegen_commands(tmp_path):
     assert first == pytest.approx(example["outputs"]["u"][0], rel=1e-6)
 
 
+def test_codegen_leaves_no_earlier_build_beside_new_sources(tmp_path, monkeypatch):
+    # a --no-compile run (or a failed build) into a folder of an earlier build kept its
+    # libmpc_step.so: another problem's controller beside these sources
+    raw = (PROBLEM.read_text().replace('duration = "1.2 s"', 'duration = "0.3 s"')
+           .replace('path = "orv_mpc_reference.csv"', f'path = "{PROBLEMS / "orv_mpc_reference.csv"}"'))
+    path = tmp_path / "p.toml"
+    path.write_text(raw)
+    out = tmp_path / "c"
+    assert _cli("codegen", str(path), "--out", str(out)).returncode == 0
+    assert (out / "libmpc_step.so").exists() and (out / "mpc_step.o").exists()
+    proc = _cli("codegen", str(path), "--out", str(out), "--no-compile")
+    assert proc.returncode == 0 and (out / "mpc_step.c").exists()
+    assert not (out / "libmpc_step.so").exists() and not (out / "mpc_step.o").exists()
+    # a compiler that fails: exit 1, one line naming the command, no library
+    assert _cli("codegen", str(path), "--out", str(out)).returncode == 0
+    monkeypatch.setenv("CC", "/bin/false")
+    proc = _cli("codegen", str(path), "--out", str(out))
+    assert proc.returncode == 1 and not (out / "libmpc_step.so").exists()
+    line = proc.stderr.strip().splitlines()[-1]
+    assert line.startswith("orv-ocp: the C compiler failed (exit 1): /bin/false") and "Traceback" not in proc.stderr
+
+
 def test_bad_mpc_input_exit_2(tmp_path):
     path = tmp_path / "p.toml"
     path.write_text(PROBLEM.read_text().replace("horizon = 20", "horizon = 0").replace(
@@ -557,3 +579,23 @@ def test_a_reference_the_valve_cannot_feed_is_said_by_mpc_as_by_solve():
     assert any(w.startswith("the reference asks for more flow than the valve passes") for w in run.warnings)
     # the shipped orv_mpc asks for no more than its valve passes
     assert not [w for w in run_closed_loop(orv_ocp.load(PROBLEM)).warnings if "more flow" in w]
+
+
+def test_mpc_step_names_a_wrong_state_or_time():
+    mpc = MPC(orv_ocp.load(PROBLEM), solver="rti")
+    x0 = mpc.initial_state()
+    with pytest.raises(ValueError, match=r"x must have shape \(\d+,\) \(the states spool, "):
+        mpc.step(x0[:-1], 0.0)
+    with pytest.raises(ValueError, match=r"t must be a time in seconds, a number \(got '0'\)"):
+        mpc.step(x0, "0")
+    u, ok = mpc.step(list(x0), 0)          # (a list and an int are fine)
+    assert ok and np.all(np.isfinite(u))
+
+
+def test_a_plant_key_into_a_fam_array_is_named_once():
+    raw = copy.deepcopy(orv_ocp.load(PROBLEM).raw)
+    raw["fam"] = [{"radius": "4.76 mm"}, {"radius": "4.76 mm"}]
+    raw["mpc"]["plant"] = {"fam.radius": "4.9 mm"}
+    with pytest.raises(orv_ocp.ProblemError) as err:
+        orv_ocp.from_dict(raw, source=PROBLEM)
+    assert str(err.value) == "[mpc.plant] fam.radius: fam is not a table in the problem"

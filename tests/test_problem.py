@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 import orv_ocp
 from orv_ocp import ProblemError
+from orv_ocp.tasks import build_task
 
 from conftest import PROBLEMS, table
 
@@ -317,3 +318,23 @@ def test_settings_changed_in_a_script_meet_the_files_rules(change, message):
         build_task(problem, dataclasses.replace(problem.ocp, **change))
     with pytest.raises(TypeError, match=r"settings must be an OCPSettings"):
         build_task(problem, {"horizon": 1.0})
+
+
+def test_an_energy_weight_with_min_energy_is_said_to_be_ignored():
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_min_energy.toml").raw)
+    raw["ocp"]["energy_weight"] = 1.0
+    task = build_task(orv_ocp.from_dict(raw))
+    assert any(w.startswith("[ocp] energy_weight = 1 is ignored") for w in task.warnings)
+    raw["ocp"].pop("energy_weight")
+    assert not any("energy_weight" in w for w in build_task(orv_ocp.from_dict(raw)).warnings)
+
+
+def test_air_below_its_critical_temperature_is_refused():
+    # a bare 20 is kelvin: air there is no gas
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "seed_pneumatic.toml").raw)
+    raw["fluid"]["temperature"] = 20
+    with pytest.raises(orv_ocp.ProblemError, match=r"\[fluid\] temperature must be above air's "
+                                                   r"critical temperature, 132.5 K .*\(got 20 K\)"):
+        orv_ocp.from_dict(raw)
+    raw["fluid"]["temperature"] = "-40 degC"
+    assert orv_ocp.from_dict(raw).model().fluid.temperature == pytest.approx(233.15)

@@ -139,6 +139,13 @@ def test_unreachable_scheduler_writes_nothing(tmp_path):
     assert not out.exists()
 
 
+def _cmdline(pid) -> bytes:
+    try:
+        return open(f"/proc/{pid}/cmdline", "rb").read()
+    except OSError:
+        return b""
+
+
 def _children(pid):
     """Processes whose parent is ``pid`` (from /proc)."""
     kids = []
@@ -182,6 +189,31 @@ def test_kill_9_of_a_sweep_ends_its_workers(tmp_path):
     for w in left:                                   # do not leave them to the next test
         os.kill(w, signal.SIGKILL)
     assert not left, f"workers {left} outlived their sweep"
+
+
+def test_a_killed_worker_is_one_line_exit_1_and_resume_finishes(tmp_path):
+    # a worker killed from outside (out of memory, say) broke the pool: a raw BrokenProcessPool
+    # traceback
+    path = _write_sweep(tmp_path, ['"supply.pressure" = ["0.5 MPa", "0.55 MPa", "0.6 MPa"]',
+                                   'system = ["orv", "mvs"]'])
+    proc = subprocess.Popen(_sweep_cmd(path, tmp_path / "out", "--workers", "2", "--no-plots"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    def workers():          # (not the resource tracker: the pool's spawned processes)
+        return [c for c in _children(proc.pid) if b"spawn_main" in _cmdline(c)]
+
+    deadline = time.time() + 60
+    while not workers() and time.time() < deadline:
+        time.sleep(0.02)
+    os.kill(workers()[0], signal.SIGKILL)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1 and "Traceback" not in err, err
+    line = err.strip().splitlines()[-1]
+    assert line.startswith("orv-ocp: a worker process ended abruptly") and "--resume runs the rest" in line
+    done = subprocess.run(_sweep_cmd(path, tmp_path / "out", "--resume", "--no-plots"),
+                          capture_output=True, text=True)
+    assert done.returncode in (0, 1), done.stderr
+    rows = _rows(tmp_path / "out" / "results.csv")
+    assert len(rows) == 6 and len({r["case"] for r in rows}) == 6
 
 
 def test_kill_9_then_resume_gives_every_case_exactly_once(tmp_path):
@@ -235,7 +267,7 @@ def test_resume_refuses_results_another_sweep_wrote(tmp_path):
     base.write_text(base.read_text().replace('amplitude = "100 N"', 'amplitude = "50 N"'))
     assert 'amplitude = "50 N"' in base.read_text()
     with pytest.raises(ProblemError, match=r"results.csv was written by another sweep \(its base "
-                                            r"problem or grid differs"):
+                                            r"problem, its grid or a CSV file they read differs"):
         run_sweep(load_sweep(path), out, workers=1, progress=False, resume=True)
     assert (out / "results.csv").read_text() == before
 

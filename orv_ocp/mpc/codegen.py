@@ -102,6 +102,11 @@ def vector_doc(model: BundleModel, step: ca.Function, sample_time: float | None 
     return "/*\n" + "".join(f" * {line}".rstrip() + "\n" for line in lines) + " */\n"
 
 
+#: What a build leaves in the folder (the library, ``make main``'s program and the objects):
+#: removed before new sources are written, so that none of them is another problem's.
+BUILT = ("libmpc_step.so", "mpc_step.o", "main", "main.o")
+
+
 def generate(step: ca.Function, inputs: dict, out: Path, *, compile: bool = True,
              model: BundleModel | None = None, sample_time: float | None = None,
              cflags: str = "default") -> dict:
@@ -112,6 +117,8 @@ def generate(step: ca.Function, inputs: dict, out: Path, *, compile: bool = True
     vectors. Returns the paths."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    for name in BUILT:       # (an earlier build's: they would not match the sources written now)
+        (out / name).unlink(missing_ok=True)
     gen = ca.CodeGenerator("mpc_step.c", {"with_header": True})
     gen.add(step)
     gen.generate(str(out) + "/")
@@ -137,7 +144,7 @@ def generate(step: ca.Function, inputs: dict, out: Path, *, compile: bool = True
         try:
             _agrees(paths["library"], example, cflags)
         except ProblemError:          # (the refused library and its object do not stay)
-            for name in ("libmpc_step.so", "mpc_step.o"):
+            for name in BUILT:
                 (out / name).unlink(missing_ok=True)
             write_atomic(out / "Makefile", MAKEFILE % {"cflags": CFLAGS["default"]})
             raise
@@ -196,5 +203,11 @@ def build_library(folder: Path, cflags: str = "default") -> Path:
                 [cc, "-shared", "mpc_step.o", "-o", "libmpc_step.so", "-lm"]):
         proc = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
         if proc.returncode != 0:
-            raise SolveError(f"gcc failed: {proc.stderr.strip().splitlines()[-1] if proc.stderr else proc.returncode}")
+            lines = proc.stderr.strip().splitlines()
+            said = next((line for line in lines if "error" in line), lines[-1] if lines else "")
+            for name in ("libmpc_step.so", "mpc_step.o"):
+                (Path(folder) / name).unlink(missing_ok=True)
+            raise SolveError(f"the C compiler failed (exit {proc.returncode}): {' '.join(cmd)}"
+                             + (f": {said.strip()}" if said else " (it printed nothing)")
+                             + "; the sources are written, libmpc_step.so is not")
     return Path(folder) / "libmpc_step.so"

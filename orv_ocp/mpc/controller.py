@@ -31,7 +31,7 @@ from ..problem import Problem, as_problem, from_dict
 from ..reference import Reference, parse_reference, peak
 from ..simulate import bundle_integrator, run_robust
 from ..sizing import Sizing, sizing
-from ..solve import SUCCESS, Solver
+from ..solve import SUCCESS, Solver, shaped
 from ..statics import check_reach, flow_warnings, hold, rest_state
 from ..sweep import apply
 from ..tasks import build_task, parse_settings
@@ -243,6 +243,9 @@ class MPC:
     def step(self, x: np.ndarray, t: float) -> tuple[np.ndarray, bool]:
         """The control to apply at time t [s] from the measured state x; and whether the
         solver's step was good (False: the fallback, holding the spool, was applied)."""
+        x = shaped("x", x, (len(self.model.states),), f"(the states {', '.join(self.model.state_names)})")
+        if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)):
+            raise ValueError(f"t must be a time in seconds, a number (got {t!r})")
         ref = np.asarray(self.settings.reference(t + self.horizon_times), float)
         nu = len(self.model.controls)
         if self.solver == "rti":
