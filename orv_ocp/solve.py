@@ -22,7 +22,7 @@ from .feedforward import feedforward_guess
 from .ipopt_check import check_ipopt_options
 from .physics.energy import ENERGY_KEYS, throttling_loss
 from .problem import Problem, as_problem
-from .simulate import integrator_plugin, replay
+from .simulate import VALIDITY_SAMPLES, integrator_plugin, replay
 from .sizing import Sizing, sizing
 from .tasks import Task, build_task
 from .trajectory import Trajectory, evaluate_signals
@@ -146,6 +146,14 @@ class Solution(Trajectory):
 
 #: A min-energy band missed between the grid points by this many times its width gets a warning.
 BETWEEN_POINTS = 2.0
+
+
+def _replay_warnings(own: list[str], replayed: list[str]) -> list[str]:
+    """The replay's physical-validity lines of a kind (the text before its first ':') the
+    NLP's own lines ``own`` do not have, each said to be the replay's."""
+    kinds = {line.split(":", 1)[0] for line in own}
+    return [f"on the replay (the problem's own model under these controls): {line}"
+            for line in replayed if line.split(":", 1)[0] not in kinds]
 
 
 def _between_grid_points(sol: Solution) -> str:
@@ -403,6 +411,7 @@ class Solver:
         if ok and violation:   # converged to the least violation: no solution of the task
             ok = sol.success = False
             sol.status = violation
+            sol.stats["band_miss_N"] = task.band_miss(nlp.layout.slacks(w))
         if verify and ok:     # a failed solve's trajectory is no task's: no sizing, no warnings
             sol.warnings += [w for w in [_between_grid_points(sol)] if w]
             sol.sizing = sizing(sol)
@@ -412,9 +421,11 @@ class Solver:
             sol.success = False
             sol.status = f"not verified (solved with verify=False): {status}"
         if verify:
-            sol.verification = verify_by_replay(sol, x0)
+            sol.verification = verify_by_replay(sol, x0, band=not violation)
             sol.stats["verify_time_s"] = sol.verification.get("time_s", 0.0)
             v = sol.verification
+            if ok:      # (what the plant does that the NLP's trajectory does not show)
+                sol.warnings += _replay_warnings(sol.warnings, v.get("warnings", []))
             if violation and status in SUCCESS and not v["passed"]:
                 sol.status += (f"; the replay on the problem's own model deviates from that "
                                f"trajectory by {v['max_deviation']:.3g} (scaled, tolerance "
@@ -423,6 +434,13 @@ class Solver:
                 sol.success = False
                 sol.status = (f"unverified: {status}, but the replay on the problem's own model "
                               f"failed: {v['reason']}")
+            elif ok and not v["passed"] and not v.get("band_held", True):
+                sol.success = False
+                sol.status = (f"unverified: {status}, but the replay on the problem's own model "
+                              f"leaves the force band by up to {v['band_miss_N']:.4g} N (t = "
+                              f"{v['band_miss_time']:.4g} s) at the grid points where it is "
+                              f"imposed: the band is {v['band_tolerance_N']:.4g} N, allowed "
+                              f"{v['band_allowance_N']:.3g} N more ({FORCE_RMS_LIMIT:g} of the peak)")
             elif ok and not v["passed"]:
                 sol.success = False
                 sol.status = (f"unverified: {status}, but the replay on the problem's own model "
@@ -454,19 +472,30 @@ def worst_violation(nlp: CollocationNLP, task: Task, g: np.ndarray) -> dict:
             "violation": w["violation"]}
 
 
-def verify_by_replay(sol: Solution, x0: np.ndarray) -> dict:
+def verify_by_replay(sol: Solution, x0: np.ndarray, band: bool = True) -> dict:
     """Replay the solution's controls on the problem's own model (MODEL.md 6: exactly as the
     problem file states it, without any smoothing the NLP added) through the stiff integrator;
-    compare states at every sample."""
+    compare states at every sample. The replay is also what a rig would do, so two more
+    findings are its own: its physical validity (:func:`~orv_ocp.validity.physical_warnings` on
+    at least ``VALIDITY_SAMPLES`` points: a replay that cavitates between the NLP's samples, where
+    the NLP's own trajectory does not, is said so in ``warnings``), and for a min-energy task
+    whose NLP holds its band (``band``), the band on the replay at the grid points where it is
+    imposed: the replay's force may leave the band by at most ``FORCE_RMS_LIMIT`` of the
+    reference's peak (the force allowance of the replay's rms), else the optimum does not hold
+    on the problem's own model and is not passed."""
     task = sol.task
     model = task.problem.model()
     start = time.perf_counter()
+    dense = np.union1d(sol.t, np.linspace(sol.t[0], sol.t[-1], VALIDITY_SAMPLES))
+    at = np.searchsorted(dense, sol.t)
     try:
-        states, algebraics, books = replay(model, x0, sol.nlp.t_grid, sol.controls_grid, sol.t)
+        dense_states, dense_alg, dense_books = replay(model, x0, sol.nlp.t_grid, sol.controls_grid,
+                                                      dense)
     except Exception as exc:   # an integrator failure is a finding, not a crash
         return {"passed": False, "reason": str(exc), "tolerance": task.settings.verify_tolerance,
                 "max_deviation": float("inf"), "worst_state": "", "worst_time": float("nan"),
                 "time_s": time.perf_counter() - start}
+    states, algebraics, books = dense_states[:, at], dense_alg[:, at], dense_books[:, at]
     dev = np.abs(states - sol.states) / model.state_scale[:, None]
     i, j = np.unravel_index(np.argmax(dev), dev.shape)
     # each sample belongs to the interval it lies in (a grid point to the one it ends)
@@ -479,8 +508,18 @@ def verify_by_replay(sol: Solution, x0: np.ndarray) -> dict:
     tol = task.settings.verify_tolerance
     replay_books = {k: float(books[n, -1]) for n, k in enumerate(ENERGY_KEYS)}
     supply = max(abs(sol.energy["supply"]), 1e-12)
+    k_of = np.clip(np.searchsorted(sol.nlp.t_grid, dense, side="right") - 1, 0,
+                   sol.controls_grid.shape[1] - 1)
+    plant = Trajectory(model=model, t=dense, states=dense_states, controls=sol.controls_grid[:, k_of],
+                       energy_t={k: dense_books[n] for n, k in enumerate(ENERGY_KEYS)},
+                       algebraics=dense_alg)
+    found = physical_warnings(plant, max_spool_rate=task.problem.valve.max_spool_rate)
+    band_check = _band_on_replay(sol, force, peak) if band else {}
     return {
-        "passed": bool(dev.max() <= tol and force_rms <= FORCE_RMS_LIMIT),
+        "passed": bool(dev.max() <= tol and force_rms <= FORCE_RMS_LIMIT
+                       and band_check.get("band_held", True)),
+        **band_check,
+        "warnings": found,
         "tolerance": tol, "force_rms_limit": FORCE_RMS_LIMIT,
         "max_deviation": float(dev.max()), "force_rms": force_rms,
         "worst_state": model.state_names[i], "worst_time": float(sol.t[j]),
@@ -492,6 +531,23 @@ def verify_by_replay(sol: Solution, x0: np.ndarray) -> dict:
         "energy": replay_books,
         "supply_energy_difference": (replay_books["supply"] - sol.energy["supply"]) / supply,
     }
+
+
+def _band_on_replay(sol: Solution, force: np.ndarray, peak: float) -> dict:
+    """A min-energy band |F - F_ref| <= tolerance on the replay's force ``force`` [N] at
+    ``sol.t``, at the grid points after t = 0 where the NLP imposes it: the largest miss [N], its
+    time, and whether it holds within ``FORCE_RMS_LIMIT`` of the reference's ``peak`` [N]; {}
+    for a force-tracking task."""
+    s = sol.task.settings
+    if s.objective != "min-energy":
+        return {}
+    points = np.isin(sol.t, sol.nlp.t_grid[1:])
+    off = np.where(points, np.abs(force - sol.force_ref), -np.inf)
+    k = int(np.argmax(off))
+    allowed = FORCE_RMS_LIMIT * peak
+    return {"band_miss_N": float(off[k]), "band_miss_time": float(sol.t[k]),
+            "band_tolerance_N": float(s.tolerance), "band_allowance_N": float(allowed),
+            "band_held": bool(off[k] <= s.tolerance + allowed)}
 
 
 def _samples(nlp: CollocationNLP, X, U, Xc):

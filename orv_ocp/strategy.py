@@ -390,9 +390,15 @@ def _entry(name: str, sol: Solution) -> dict:
 
 
 def _rank(sol: Solution) -> tuple:
-    """Verified first, then converged, then the smaller replay deviation."""
-    return (not sol.success, sol.stats["return_status"] not in SUCCESS,
-            sol.verification.get("max_deviation", np.inf))
+    """Verified first, then converged, then confirmed by the replay (a band reported missed
+    whose miss is the plant's) with the smaller miss, then the smaller replay deviation. (By
+    deviation alone, a restart missing a band by 55 N was returned over an elastic solve's 16 N,
+    both confirmed.)"""
+    v = sol.verification
+    confirmed = bool(v.get("passed"))
+    return (not sol.success, sol.stats["return_status"] not in SUCCESS, not confirmed,
+            sol.stats.get("band_miss_N", 0.0) if confirmed else 0.0,
+            v.get("max_deviation", np.inf))
 
 
 def _deviates(sol: Solution) -> bool:

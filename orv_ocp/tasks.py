@@ -265,6 +265,10 @@ class Task:
     def reference_at(self, t) -> np.ndarray:
         return np.asarray(self.settings.reference(t), float)
 
+    def band_miss(self, slacks: np.ndarray) -> float:
+        """How far [N] an elastic band's ``slacks`` (ns, N) say the band is missed (0 for none)."""
+        return float(np.max(slacks)) * self.settings.force_scale if slacks.size else 0.0
+
     def path_violation(self, t_grid: np.ndarray, slacks: np.ndarray) -> str:
         """Why a solution is no solution of the task when its elastic path constraint's
         ``slacks`` (ns, N) at ``t_grid[1:]`` exceed :data:`BAND_SLACK_LIMIT`, else ""."""
@@ -272,7 +276,7 @@ class Task:
             return ""
         k = int(np.argmax(slacks.max(axis=0)))
         s = self.settings
-        missed = float(np.max(slacks)) * s.force_scale
+        missed = self.band_miss(slacks)
         share = float(np.mean(slacks.max(axis=0) > BAND_SLACK_LIMIT))
         return (f"infeasible: the band |F - F_ref| <= {s.tolerance:.4g} N does not hold; the "
                 f"least-violating trajectory found misses it by up to {missed:.4g} N, at "
