@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import dataclasses
 import io
 import math
 from contextlib import contextmanager
@@ -32,7 +33,6 @@ from .strategy import on_grid, solve_verified
 from .tasks import build_task
 
 SYSTEMS = ("orv", "mvs", "semu")
-LOSS_KEYS = ("meter_in", "exhaust", "crossflow", "work")
 
 
 def variant(problem: Problem, system: str) -> Problem:
@@ -50,9 +50,12 @@ def variant(problem: Problem, system: str) -> Problem:
     if system == "semu":
         fam = problem.fams[0]
         if any((f.braid_angle, f.length) != (fam.braid_angle, fam.length) for f in problem.fams):
-            raise ProblemError("--semu needs units of one braid angle and length (the single "
-                               "equivalent unit is one FAM of the bundle's cross-section); [[fam]] "
-                               "gives them several")
+            angles = sorted({round(math.degrees(f.braid_angle), 6) for f in problem.fams})
+            lengths = sorted({round(f.length * 1e3, 6) for f in problem.fams})
+            raise ProblemError(f"--semu needs units of one braid angle and length (the single "
+                               f"equivalent unit is one FAM of the bundle's cross-section); "
+                               f"[[fam]] gives braid_angle {', '.join(f'{a:g} deg' for a in angles)} "
+                               f"and length {', '.join(f'{v:g} mm' for v in lengths)}")
         radius = math.sqrt(sum(f.radius**2 for f in problem.fams))
         raw["units"] = 1
         raw["fam"] = {"braid_angle": fam.braid_angle, "radius": radius, "length": fam.length,
@@ -191,9 +194,17 @@ def compare(problem: Problem | str | Path, *, semu: bool = False, options: dict 
     if "ocp" not in problem.raw:
         raise ProblemError("[ocp] is required to compare (missing)")
     solutions, seeds = {}, {}
-    orv = solve_verified(_task(problem, "orv"), options=options)
+    orv_task = _task(problem, "orv")
+    orv = solve_verified(orv_task, options=options)
     solutions["orv"], seeds["orv"] = orv, "feedforward"
     mvs_task = _task(problem, "mvs")
+    # the ORV's strategy widened the pressure bounds (after an NLP IPOPT called infeasible):
+    # the other systems get the same task
+    same = (_bounds(orv.task.settings) != _bounds(orv_task.settings)
+            and (lambda t: build_task(t.problem, dataclasses.replace(
+                t.settings, pressure_min=orv.task.settings.pressure_min,
+                pressure_max=orv.task.settings.pressure_max))))
+    mvs_task = same(mvs_task) if same else mvs_task
     mvs_solver = Solver(mvs_task, options=options)
     attempts = {}
     if orv.stats["return_status"] in SUCCESS:
@@ -221,6 +232,32 @@ def compare(problem: Problem | str | Path, *, semu: bool = False, options: dict 
     attempts_json = {k: {"status": v.status, "objective": v.objective,
                          "supply_energy": v.energy["supply"]} for k, v in attempts.items()}
     if semu:
-        solutions["semu"] = solve_verified(_task(problem, "semu"), options=options)
+        semu_task = _task(problem, "semu")
+        solutions["semu"] = solve_verified(same(semu_task) if same else semu_task, options=options)
         seeds["semu"] = "feedforward"
+    _said_unlike(solutions, problem)
     return Comparison(problem, solutions, seeds, attempts_json)
+
+
+def _bounds(settings) -> tuple:
+    return settings.pressure_min, settings.pressure_max
+
+
+def _said_unlike(solutions: dict, problem: Problem) -> None:
+    """Warnings where the systems' rows are not one task's: solved under different pressure
+    bounds (one system's strategy widened them after an NLP IPOPT called infeasible), or one
+    unit (the ORV and the MVS are then the same valve)."""
+    bounds = {name: _bounds(sol.task.settings) for name, sol in solutions.items()}
+    if len(set(bounds.values())) > 1:
+        said = "; ".join(f"{name.upper()} {_range(b)}" for name, b in bounds.items())
+        for sol in solutions.values():
+            sol.warnings.append(f"the systems were solved under different pressure bounds ({said}): "
+                                f"their rows are not one task's")
+    if problem.units == 1:
+        solutions["mvs"].warnings.append("one unit: the ORV and the MVS are the same valve, so "
+                                         "their rows are the same task solved twice")
+
+
+def _range(bounds: tuple) -> str:
+    lo, hi = ("the default" if v is None else f"{v / 1e3:.4g} kPa" for v in bounds)
+    return f"pressures {lo} to {hi}"

@@ -16,7 +16,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .capture import native_stderr_held
+from .capture import held, native_stderr_held
 from .errors import ProblemError, SolveError
 from .physics.bundle import BundleModel
 from .physics.energy import ENERGY_KEYS
@@ -109,7 +109,8 @@ def run_robust(model: BundleModel, make, x0: np.ndarray, inputs: np.ndarray,
     of :func:`bundle_integrator`), and where that fails on ``make(SAFE_ORDER)``. Raises
     SolveError with the reason of the SAFE_ORDER run."""
     try:
-        return run_integrator(model, make(MAX_ORDER), x0, inputs, u0)
+        with native_stderr_held():     # (dropped when it fails: the retry is what counts)
+            return run_integrator(model, make(MAX_ORDER), x0, inputs, u0)
     except SolveError:
         return run_integrator(model, make(SAFE_ORDER), x0, inputs, u0)
 
@@ -316,13 +317,20 @@ def interval_errors(model: BundleModel, t_grid: np.ndarray, states: np.ndarray,
     params = np.vstack([np.diff(t_grid)[None, :], U])
     z0 = model.solve_algebraic(x0, U) / model.algebraic_scale[:, None] if nz else None
     errors = np.full(N, np.inf)
-    for k in range(N):      # one by one: a failing interval is itself the finding
+    with held(2):           # (what SUNDIALS says of a failing interval: the inf is the finding)
+        _local_errors(F, x0, z0, params, states, scale, errors)
+    return errors
+
+
+def _local_errors(F: dict, x0, z0, params, states, scale, errors) -> None:
+    """Fill ``errors`` (N,) with each interval's scaled end-state error (inf where it fails)."""
+    nz_given = z0 is not None
+    for k in range(len(errors)):      # one by one: a failing interval is itself the finding
         for order in (MAX_ORDER, SAFE_ORDER):
             try:
-                out = F[order](x0=x0[:, k] / scale, z0=z0[:, k] if nz else [], p=params[:, k])
+                out = F[order](x0=x0[:, k] / scale, z0=z0[:, k] if nz_given else [], p=params[:, k])
             except RuntimeError:
                 continue
             err = float(np.max(np.abs(np.array(out["xf"]).ravel() - states[:, k + 1] / scale)))
             errors[k] = err if np.isfinite(err) else np.inf
             break
-    return errors

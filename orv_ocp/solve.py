@@ -146,6 +146,39 @@ class Solution(Trajectory):
 
 #: A min-energy band missed between the grid points by this many times its width gets a warning.
 BETWEEN_POINTS = 2.0
+#: The rms tracking error, as a fraction of the reference's peak, above which a force-tracking
+#: optimum or a closed loop is warned about (the shipped orv_mpc tracks at 2 %).
+TRACKING_WARNING = 0.05
+#: The replay's supply energy may differ from the NLP's by this fraction before a warning says
+#: so (a verified MVS on a sharp seed valve: +11 %, its work +47 %).
+ENERGY_AGREEMENT = 0.05
+
+
+def _poor_tracking(sol: Solution) -> str:
+    """A force-tracking optimum whose rms error exceeds ``TRACKING_WARNING`` of the reference's
+    peak: the best found, and far from the reference (compare's rows are then not like for
+    like); '' otherwise."""
+    if sol.task.settings.objective != "force-tracking":
+        return ""
+    peak = max(float(np.max(np.abs(sol.force_ref))), 1.0)
+    if not sol.tracking_rmse > TRACKING_WARNING * peak:
+        return ""
+    return (f"the optimum misses its reference by {sol.tracking_rmse:.3g} N rms "
+            f"({100 * sol.tracking_rmse / peak:.3g} % of its {peak:.4g} N peak; more than "
+            f"{100 * TRACKING_WARNING:g} %): the bundle and valve do not follow this reference "
+            f"(a larger valve, more units or a slower reference would)")
+
+
+def _energy_disagreement(sol: Solution) -> str:
+    """The replay's supply energy (what a rig would measure) off the NLP's by more than
+    ``ENERGY_AGREEMENT``; '' otherwise."""
+    v = sol.verification
+    diff = v.get("supply_energy_difference")
+    if diff is None or not abs(diff) > ENERGY_AGREEMENT:
+        return ""
+    return (f"the replay on the problem's own model draws {v['energy']['supply']:.4g} J from the "
+            f"supply against the NLP's {sol.energy['supply']:.4g} J ({100 * diff:+.3g} %): the "
+            f"energy books hold to that (the replay's are in the verification block)")
 
 
 def _replay_warnings(own: list[str], replayed: list[str]) -> list[str]:
@@ -426,6 +459,7 @@ class Solver:
             v = sol.verification
             if ok:      # (what the plant does that the NLP's trajectory does not show)
                 sol.warnings += _replay_warnings(sol.warnings, v.get("warnings", []))
+                sol.warnings += [w for w in (_poor_tracking(sol), _energy_disagreement(sol)) if w]
             if violation and status in SUCCESS and not v["passed"]:
                 sol.status += (f"; the replay on the problem's own model deviates from that "
                                f"trajectory by {v['max_deviation']:.3g} (scaled, tolerance "

@@ -9,7 +9,7 @@ import pytest
 
 import orv_ocp
 from orv_ocp.physics.energy import ENERGY_KEYS
-from orv_ocp.compare import orv_to_mvs_guess, variant
+from orv_ocp.compare import compare, orv_to_mvs_guess, variant
 from orv_ocp.solve import Solver
 from orv_ocp.tasks import build_task
 
@@ -175,3 +175,44 @@ def test_a_semu_of_unlike_units_is_refused():
     raw["fam"] = [fam, {**fam, "length": "150 mm"}]
     with pytest.raises(orv_ocp.ProblemError, match=r"--semu needs units of one braid angle and length"):
         variant(orv_ocp.from_dict(raw), "semu")
+
+
+LIFT = {"system": "orv", "units": 2, "supply": {"pressure": "0.6 MPa", "tank_pressure": "0 Pa"},
+        "fluid": {"bulk_modulus": "1.0 GPa"}, "valve": {"preset": "moog_g761", "spool": "ideal"},
+        "load": {"kind": "mass-spring", "mass": "1 kg", "stiffness": "50000 N/m", "damping": "2000 N s/m"},
+        "ocp": {"objective": "force-tracking", "horizon": "2 s", "intervals": 100, "rate_weight": 1e-5,
+                "energy_weight": 1e-3,
+                "reference": {"kind": "sine", "mean": "130 N", "amplitude": "80 N", "frequency": "0.5 Hz"}}}
+
+
+def test_the_systems_share_the_orvs_widened_pressure_bounds():
+    # on a 1 L/min valve the ORV's NLP is infeasible within tank..supply and its strategy widens
+    # the bounds: the MVS was solved within the default ones, another task
+    raw = copy.deepcopy(LIFT)
+    raw["valve"]["rated_flow"] = "1 L/min"
+    result = compare(orv_ocp.from_dict(raw))
+    orv, mvs = result.solutions["orv"], result.solutions["mvs"]
+    widened = (orv.task.settings.pressure_min, orv.task.settings.pressure_max)
+    assert widened[0] is not None and widened[0] < -50e3
+    assert (mvs.task.settings.pressure_min, mvs.task.settings.pressure_max) == widened
+    assert not any("different pressure bounds" in w for s in (orv, mvs) for w in s.warnings)
+    # the ORV cannot follow this sine through 1 L/min: its rows say so
+    peak = 210.0
+    assert orv.tracking_rmse > 0.05 * peak
+    assert any(w.startswith("the optimum misses its reference by") for w in orv.warnings)
+
+
+def test_one_unit_and_unlike_semu_units_are_said_so():
+    raw = copy.deepcopy(LIFT)
+    raw.update(units=1)
+    raw["valve"]["preset"] = "moog_g771"
+    raw["ocp"]["reference"] = {"kind": "sine", "mean": "80 N", "amplitude": "40 N", "frequency": "0.5 Hz"}
+    result = compare(orv_ocp.from_dict(raw))
+    assert any(w.startswith("one unit: the ORV and the MVS are the same valve")
+               for w in result.solutions["mvs"].warnings)
+    raw = copy.deepcopy(LIFT)
+    raw.pop("fam", None)
+    raw["fam"] = [{"braid_angle": "33 deg"}, {"braid_angle": "25 deg"}]
+    with pytest.raises(orv_ocp.ProblemError, match=r"\[\[fam\]\] gives braid_angle 25 deg, 33 deg "
+                                                   r"and length 200 mm"):
+        compare(orv_ocp.from_dict(raw), semu=True)

@@ -372,3 +372,88 @@ def test_a_coarse_grid_is_said_for_the_reference_and_for_a_band_between_its_poin
     for name in ("orv_force_tracking", "orv_min_energy", "mvs_force_tracking", "compare_default"):
         shipped = build_task(orv_ocp.load(PROBLEMS / f"{name}.toml"))
         assert not [w for w in shipped.warnings if w.startswith("the grid is coarse")], name
+
+
+P09 = {"name": "p09", "system": "orv", "units": 2,
+       "supply": {"pressure": "0.6 MPa", "tank_pressure": "0 Pa"}, "fluid": {"bulk_modulus": "1.0 GPa"},
+       "valve": {"preset": "moog_g771", "spool": "ideal"},
+       "load": {"kind": "isometric", "contraction": "10 mm"},
+       "ocp": {"objective": "min-energy", "tolerance": "5 N", "horizon": "2 s", "intervals": 80,
+               "rate_weight": 1e-5,
+               "reference": {"kind": "steps", "times": ["0 s", "0.5 s", "1.3 s"],
+                             "values": ["40 N", "200 N", "90 N"], "rise_time": "250 ms"}}}
+
+
+def test_a_band_the_replay_leaves_is_not_verified():
+    # the NLP holds its 5 N band at the grid points; the replay of its controls on the
+    # problem's own model left it by 16.7 N there, and the optimum was called verified
+    task = build_task(orv_ocp.from_dict(P09))
+    sol = Solver(task).solve()
+    v = sol.verification
+    assert sol.stats["return_status"] in SUCCESS and not sol.success
+    assert v["band_miss_N"] > v["band_tolerance_N"] + v["band_allowance_N"] and not v["band_held"]
+    assert sol.status.startswith("unverified: Solve_Succeeded, but the replay on the problem's own "
+                                 "model leaves the force band by up to")
+    # the figure is the replay's own: its force at the grid points after t = 0
+    from orv_ocp.simulate import replay
+    from orv_ocp.trajectory import evaluate_signals
+    model = task.problem.model()
+    x, z, _ = replay(model, task.x0, sol.nlp.t_grid, sol.controls_grid, sol.nlp.t_grid)
+    f = evaluate_signals(model, x, z, np.hstack([sol.controls_grid, sol.controls_grid[:, -1:]]))["force"][0]
+    assert np.max(np.abs(f[1:] - task.reference_at(sol.nlp.t_grid[1:]))) == pytest.approx(v["band_miss_N"], rel=1e-3)
+
+
+def test_a_replay_that_cavitates_between_the_samples_is_said_so():
+    # a verified force-tracking optimum whose NLP stays above its -50 kPa bound; the plant
+    # under its controls falls to -140 kPa gauge between the samples (-39 kPa absolute)
+    raw = {"name": "q14", "system": "orv", "units": 3,
+           "supply": {"pressure": "0.6 MPa", "tank_pressure": "0 Pa"},
+           "valve": {"preset": "moog_g771", "spool": "ideal"},
+           "load": {"kind": "mass-spring", "mass": "1 kg", "stiffness": "60000 N/m", "damping": "2000 N s/m"},
+           "ocp": {"objective": "force-tracking", "pressure_min": "-50 kPa", "pressure_max": "0.7 MPa",
+                   "horizon": "2 s", "intervals": 100,
+                   "reference": {"kind": "steps", "times": ["0 s", "0.4 s", "1.2 s"],
+                                 "values": ["80 N", "320 N", "150 N"], "rise_time": "300 ms"}}}
+    sol = Solver(build_task(orv_ocp.from_dict(raw))).solve()
+    assert sol.success
+    assert min(np.min(p) for p in sol.signals["pressure"]) >= -50e3 * (1 + 1e-6)   # the NLP's own
+    line = [w for w in sol.warnings if w.startswith("on the replay (the problem's own model under "
+                                                    "these controls): cavitation: pressure_3")]
+    assert line and line[0] in [f"on the replay (the problem's own model under these controls): {w}"
+                                for w in sol.verification["warnings"]]
+
+
+def test_a_replay_drawing_other_energy_than_the_nlp_is_said_so():
+    # a sharp seed valve without crossflow: the replay draws 11 % more from the supply than the
+    # NLP's trajectory (the headline energy is the NLP's)
+    raw = {"system": "orv", "units": 2, "supply": {"pressure": "0.6 MPa"},
+           "valve": {"preset": "moog_g771", "model": "seed", "radial_clearance": "0 mm",
+                     "crossflow": False, "spool": "ideal"},
+           "load": {"kind": "mass-spring", "mass": "1 kg", "stiffness": "50000 N/m", "damping": "2000 N s/m"},
+           "ocp": {"objective": "force-tracking", "horizon": "2 s", "intervals": 100, "rate_weight": 1e-5,
+                   "reference": {"kind": "sine", "mean": "130 N", "amplitude": "80 N", "frequency": "0.5 Hz"}}}
+    sol = Solver(build_task(orv_ocp.from_dict(raw))).solve()
+    v = sol.verification
+    diff = (v["energy"]["supply"] - sol.energy["supply"]) / sol.energy["supply"]
+    assert diff == pytest.approx(v["supply_energy_difference"]) and abs(diff) > 0.05
+    line = [w for w in sol.warnings if w.startswith("the replay on the problem's own model draws")]
+    assert line and f"({100 * diff:+.3g} %)" in line[0]
+
+
+def test_of_confirmed_band_misses_the_smallest_is_returned():
+    # a 3-unit ORV that cannot hold a 6.4 N band on 300 ms steps: an elastic solve misses it by
+    # 16 N, a restart from the static guess by 55 N; both misses are the plant's (the replays
+    # pass), and the restart's smaller replay deviation had it returned
+    raw = {"system": "orv", "units": 3, "supply": {"pressure": "0.6 MPa", "tank_pressure": "0 Pa"},
+           "valve": {"preset": "moog_g771", "spool": "ideal"},
+           "load": {"kind": "mass-spring", "mass": "1 kg", "stiffness": "60000 N/m", "damping": "2000 N s/m"},
+           "ocp": {"objective": "min-energy", "pressure_min": "-50 kPa", "pressure_max": "0.7 MPa",
+                   "horizon": "2 s", "intervals": 100,
+                   "reference": {"kind": "steps", "times": ["0 s", "0.4 s", "1.2 s"],
+                                 "values": ["80 N", "320 N", "150 N"], "rise_time": "300 ms"}}}
+    sol = orv_ocp.solve(orv_ocp.from_dict(raw))
+    misses = {a["attempt"]: a for a in sol.stats["strategy"]["attempts"] if a["replay_passed"]}
+    assert len(misses) >= 2 and sol.verification["passed"] and not sol.success
+    assert sol.stats["band_miss_N"] < 20.0
+    assert "misses it by up to 15.9 N" in sol.status or sol.stats["band_miss_N"] == pytest.approx(
+        min(float(a["status"].split("misses it by up to ")[1].split(" N")[0]) for a in misses.values()), rel=1e-3)

@@ -31,7 +31,7 @@ from ..problem import Problem, as_problem, from_dict
 from ..reference import Reference, parse_reference, peak
 from ..simulate import bundle_integrator, run_robust
 from ..sizing import Sizing, sizing
-from ..solve import SUCCESS, Solver, shaped
+from ..solve import SUCCESS, TRACKING_WARNING, Solver, shaped
 from ..statics import check_reach, flow_warnings, hold, rest_state
 from ..sweep import apply
 from ..tasks import build_task, parse_settings
@@ -180,9 +180,6 @@ class ClosedLoop(Trajectory):
         }
 
 
-#: The closed loop's rms tracking error, as a fraction of the reference's peak, above which a run
-#: is warned about (the shipped orv_mpc tracks at 2 %).
-TRACKING_WARNING = 0.05
 
 
 #: What a plant mismatch may not change (the controller's model and the plant share their states).
