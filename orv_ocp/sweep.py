@@ -404,11 +404,22 @@ def connect(address: str, timeout: float = 10.0):
         if scheme == "tcp":
             host, port = parse_host_port(location)
             socket.create_connection((host, port), timeout=timeout).close()
-        return Client(address, timeout=f"{timeout}s")
+        client = Client(address, timeout=f"{timeout}s")
     except Exception as exc:
         text = str(exc).strip()
         reason = getattr(exc, "strerror", None) or (text.splitlines()[0] if text else type(exc).__name__)
         raise ProblemError(f"--scheduler {address!r} cannot be reached ({reason})") from None
+    try:            # (a scheduler without workers would take the cases and never run them)
+        client.wait_for_workers(1, timeout=WORKER_WAIT)
+    except Exception:
+        client.close()
+        raise ProblemError(f"--scheduler {address!r} has no workers (waited {WORKER_WAIT:g} s for "
+                           f"one): start dask workers on it, or run without --scheduler") from None
+    return client
+
+
+#: How long [s] a sweep waits for a Dask scheduler's first worker.
+WORKER_WAIT = 30.0
 
 
 def _worker_case(*job) -> dict:

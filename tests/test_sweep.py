@@ -304,6 +304,19 @@ def test_dask_and_local_runs_agree(tmp_path):
             assert dask[case][key] == row[key], (case, key)
 
 
+def test_a_scheduler_without_workers_is_refused_before_anything_is_written(tmp_path, monkeypatch):
+    # a LocalCluster of no workers took the cases and the sweep hung, saying nothing
+    distributed = pytest.importorskip("distributed")
+    monkeypatch.setattr(sweep, "WORKER_WAIT", 1.0)
+    path = _write_sweep(tmp_path, ['"supply.pressure" = ["0.55 MPa", "0.6 MPa"]'])
+    with distributed.LocalCluster(n_workers=0, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        with pytest.raises(ProblemError, match=r"--scheduler '.*' has no workers \(waited 1 s"):
+            run_sweep(load_sweep(path), tmp_path / "out", scheduler=cluster.scheduler_address,
+                      progress=False)
+    assert not (tmp_path / "out" / "results.csv").exists()
+
+
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
 def test_ctrl_c_of_a_sweep_is_one_line_exit_130_and_ends_its_workers(tmp_path):
     path = _write_sweep(tmp_path, ['"supply.pressure" = ["0.5 MPa", "0.55 MPa", "0.6 MPa"]',
