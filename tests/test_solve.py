@@ -403,18 +403,22 @@ def test_a_band_the_replay_leaves_is_not_verified():
     assert np.max(np.abs(f[1:] - task.reference_at(sol.nlp.t_grid[1:]))) == pytest.approx(v["band_miss_N"], rel=1e-3)
 
 
+def _three_unit_steps(objective: str) -> dict:
+    """A 3-unit ORV on a spring, steps of 300 ms rise, pressures bounded at -50 kPa and 0.7 MPa
+    (a new user's problem)."""
+    return {"system": "orv", "units": 3, "supply": {"pressure": "0.6 MPa", "tank_pressure": "0 Pa"},
+            "valve": {"preset": "moog_g771", "spool": "ideal"},
+            "load": {"kind": "mass-spring", "mass": "1 kg", "stiffness": "60000 N/m", "damping": "2000 N s/m"},
+            "ocp": {"objective": objective, "pressure_min": "-50 kPa", "pressure_max": "0.7 MPa",
+                    "horizon": "2 s", "intervals": 100,
+                    "reference": {"kind": "steps", "times": ["0 s", "0.4 s", "1.2 s"],
+                                  "values": ["80 N", "320 N", "150 N"], "rise_time": "300 ms"}}}
+
+
 def test_a_replay_that_cavitates_between_the_samples_is_said_so():
     # a verified force-tracking optimum whose NLP stays above its -50 kPa bound; the plant
     # under its controls falls to -140 kPa gauge between the samples (-39 kPa absolute)
-    raw = {"name": "q14", "system": "orv", "units": 3,
-           "supply": {"pressure": "0.6 MPa", "tank_pressure": "0 Pa"},
-           "valve": {"preset": "moog_g771", "spool": "ideal"},
-           "load": {"kind": "mass-spring", "mass": "1 kg", "stiffness": "60000 N/m", "damping": "2000 N s/m"},
-           "ocp": {"objective": "force-tracking", "pressure_min": "-50 kPa", "pressure_max": "0.7 MPa",
-                   "horizon": "2 s", "intervals": 100,
-                   "reference": {"kind": "steps", "times": ["0 s", "0.4 s", "1.2 s"],
-                                 "values": ["80 N", "320 N", "150 N"], "rise_time": "300 ms"}}}
-    sol = Solver(build_task(orv_ocp.from_dict(raw))).solve()
+    sol = Solver(build_task(orv_ocp.from_dict(_three_unit_steps("force-tracking")))).solve()
     assert sol.success
     assert min(np.min(p) for p in sol.signals["pressure"]) >= -50e3 * (1 + 1e-6)   # the NLP's own
     line = [w for w in sol.warnings if w.startswith("on the replay (the problem's own model under "
@@ -444,14 +448,7 @@ def test_of_confirmed_band_misses_the_smallest_is_returned():
     # a 3-unit ORV that cannot hold a 6.4 N band on 300 ms steps: an elastic solve misses it by
     # 16 N, a restart from the static guess by 55 N; both misses are the plant's (the replays
     # pass), and the restart's smaller replay deviation had it returned
-    raw = {"system": "orv", "units": 3, "supply": {"pressure": "0.6 MPa", "tank_pressure": "0 Pa"},
-           "valve": {"preset": "moog_g771", "spool": "ideal"},
-           "load": {"kind": "mass-spring", "mass": "1 kg", "stiffness": "60000 N/m", "damping": "2000 N s/m"},
-           "ocp": {"objective": "min-energy", "pressure_min": "-50 kPa", "pressure_max": "0.7 MPa",
-                   "horizon": "2 s", "intervals": 100,
-                   "reference": {"kind": "steps", "times": ["0 s", "0.4 s", "1.2 s"],
-                                 "values": ["80 N", "320 N", "150 N"], "rise_time": "300 ms"}}}
-    sol = orv_ocp.solve(orv_ocp.from_dict(raw))
+    sol = orv_ocp.solve(orv_ocp.from_dict(_three_unit_steps("min-energy")))
     misses = {a["attempt"]: a for a in sol.stats["strategy"]["attempts"] if a["replay_passed"]}
     assert len(misses) >= 2 and sol.verification["passed"] and not sol.success
     assert sol.stats["band_miss_N"] < 20.0
