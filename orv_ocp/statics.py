@@ -106,19 +106,19 @@ def check_rest_contraction(model: BundleModel, contraction: float, start: str) -
     saying which start it is. Raises ProblemError naming the load's keys."""
     if "contraction" not in model.state_names:
         return
-    v = model.states[model.index("contraction")]
-    if v.lower <= contraction <= v.upper:
+    lower, upper = model.contraction_range
+    if lower <= contraction <= upper:
         return
     load = model.load
     if not np.isfinite(contraction):
         raise ProblemError(f"[load] preload = {load.preload:.4g} N with stiffness = "
                            f"{load.stiffness:.4g} N/m has no rest {start}: no contraction in the "
-                           f"FAMs' range {v.lower * 1e3:.4g} to {v.upper * 1e3:.4g} mm balances it "
+                           f"FAMs' range {lower * 1e3:.4g} to {upper * 1e3:.4g} mm balances it "
                            f"(the units' pressure must be able to hold the preload)")
     raise ProblemError(f"[load] preload = {load.preload:.4g} N with stiffness = {load.stiffness:.4g} N/m "
                        f"puts the plate at rest at a contraction of {contraction * 1e3:.4g} mm "
-                       f"{start}, outside the FAMs' range {v.lower * 1e3:.4g} to "
-                       f"{v.upper * 1e3:.4g} mm")
+                       f"{start}, outside the FAMs' range {lower * 1e3:.4g} to "
+                       f"{upper * 1e3:.4g} mm")
 
 
 def check_command_reach(model: BundleModel, reference: Reference, horizon: float,

@@ -8,7 +8,7 @@ numbers are still the model's, but they describe no physical bundle there):
   prescribed simulation may not);
 - a spool faster than the valve's ``max_spool_rate`` [m/s]: the ideal spool's velocity (its
   control) or a dynamic spool's velocity state;
-- a moving load's plate beyond the FAMs' range (the model's bounds on the contraction): past the
+- a moving load's plate beyond the FAMs' range (``BundleModel.contraction_range``): past the
   zero-force contraction a FAM would push, past its stretch limit (its fibres straight) its
   volume would be negative.
 """
@@ -121,15 +121,16 @@ def _fam_range(run: Trajectory) -> str:
     model = run.model
     if "contraction" not in model.state_names:
         return ""
-    v = model.states[model.index("contraction")]
+    lower, upper = model.contraction_range
+    scale = model.states[model.index("contraction")].scale
     x = np.atleast_2d(run.states[model.index("contraction")])
-    beyond = np.maximum(x - v.upper, v.lower - x)
-    found = _worst(beyond, beyond > STROKE_SLACK * v.scale, run.t)
+    beyond = np.maximum(x - upper, lower - x)
+    found = _worst(beyond, beyond > STROKE_SLACK * scale, run.t)
     if found is None:
         return ""
     _, i, when, _ = found
-    side = ("a FAM would push there" if x[0, i] > v.upper else
+    side = ("a FAM would push there" if x[0, i] > upper else
             "a FAM's braid would have to stretch there (its volume below 0)")
     return (f"contraction beyond the FAMs' range: the plate reaches {x[0, i] * 1e3:.4g} mm from "
-            f"t = {when:.4g} s, the range is {v.lower * 1e3:.4g} to {v.upper * 1e3:.4g} mm: "
+            f"t = {when:.4g} s, the range is {lower * 1e3:.4g} to {upper * 1e3:.4g} mm: "
             f"{side}, the results there are not physical")

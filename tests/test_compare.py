@@ -196,10 +196,23 @@ def test_the_systems_share_the_orvs_widened_pressure_bounds():
     assert widened[0] is not None and widened[0] < -50e3
     assert (mvs.task.settings.pressure_min, mvs.task.settings.pressure_max) == widened
     assert not any("different pressure bounds" in w for s in (orv, mvs) for w in s.warnings)
-    # the ORV cannot follow this sine through 1 L/min: its rows say so
-    peak = 210.0
-    assert orv.tracking_rmse > 0.05 * peak
-    assert any(w.startswith("the optimum misses its reference by") for w in orv.warnings)
+
+
+def test_an_optimum_far_from_its_reference_is_said_so():
+    # 4 Hz through a 1 L/min valve: the best the ORV does is 43 N rms off a 210 N peak (compare's
+    # rows of such a task are not like for like)
+    raw = copy.deepcopy(LIFT)
+    raw["valve"]["rated_flow"] = "1 L/min"
+    raw["ocp"].update(horizon="1 s", energy_weight=0.0)
+    raw["ocp"]["reference"]["frequency"] = "4 Hz"
+    sol = Solver(build_task(orv_ocp.from_dict(raw))).solve()
+    assert sol.tracking_rmse > 0.05 * 210.0
+    line = [w for w in sol.warnings if w.startswith("the optimum misses its reference by")]
+    assert line and f"{sol.tracking_rmse:.3g} N rms" in line[0]
+    raw["ocp"]["reference"]["frequency"] = "0.5 Hz"      # one it can follow: no such line
+    raw["valve"]["rated_flow"] = "4 L/min"
+    calm = Solver(build_task(orv_ocp.from_dict(raw))).solve()
+    assert calm.tracking_rmse < 0.05 * 210.0 and not any("misses its reference" in w for w in calm.warnings)
 
 
 def test_one_unit_and_unlike_semu_units_are_said_so():

@@ -163,9 +163,10 @@ class BundleModel:
         states += [Variable(f"pressure_{k + 1}", "Pa", ps, p_lo, p_hi) for k in range(self.units)]
         length, longest = min(f.length for f in fams), max(f.length for f in fams)
         mech_scale = {"contraction": 0.05 * longest, "velocity": 0.5 * longest}
-        # (stretched no further than any FAM's fibres allow, nor than half its length)
-        stretch = max(-0.5 * length, max(f.length * f.min_strain for f in fams))
-        mech_bounds = {"contraction": (stretch, min(f.length * f.max_strain for f in fams)),
+        # (the NLP's box: the zero-force contraction, and half the FAM length stretched; the
+        # physical floor, the stretch limit of contraction_range, binds no optimum and moved
+        # IPOPT's paths: benchmarks/README.md "The FAMs' stretch limit in the NLP")
+        mech_bounds = {"contraction": (-0.5 * length, min(f.length * f.max_strain for f in fams)),
                        "velocity": (-np.inf, np.inf)}
         states += [Variable(name, UNITS_OF[name], mech_scale[name], *mech_bounds[name])
                    for name in load.state_names]
@@ -304,6 +305,14 @@ class BundleModel:
         per = len(self.spool.states_per_spool)
         out = [float(self.spool.holding_control(float(x[j * per]))) for j in range(self.valve.spools)]
         return np.array([u if np.isfinite(u) else 0.0 for u in out])
+
+    @property
+    def contraction_range(self) -> tuple[float, float]:
+        """The FAMs' physical range of the contraction [m]: from the stretch limit (where the
+        most restrictive FAM's braid fibres lie straight and its volume is 0) to the
+        zero-force contraction (past it a FAM would push)."""
+        return (max(f.length * f.min_strain for f in self.fams),
+                min(f.length * f.max_strain for f in self.fams))
 
     def rest_contraction(self, pressure: Sequence[float]) -> float:
         """Contraction [m] at which a mass-spring load is in static equilibrium with the units at
