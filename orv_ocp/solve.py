@@ -165,8 +165,10 @@ def _poor_tracking(sol: Solution) -> str:
         return ""
     return (f"the optimum misses its reference by {sol.tracking_rmse:.3g} N rms "
             f"({100 * sol.tracking_rmse / peak:.3g} % of its {peak:.4g} N peak; more than "
-            f"{100 * TRACKING_WARNING:g} %): the bundle and valve do not follow this reference "
-            f"(a larger valve, more units or a slower reference would)")
+            f"{100 * TRACKING_WARNING:g} %): either the bundle and valve cannot follow this "
+            f"reference (a larger valve, more units or a slower reference), or the optimum is a "
+            f"poor local one (the attempts in solver.strategy may have found lower objectives "
+            f"the replay did not confirm)")
 
 
 def _energy_disagreement(sol: Solution) -> str:
@@ -181,10 +183,16 @@ def _energy_disagreement(sol: Solution) -> str:
             f"energy books hold to that (the replay's are in the verification block)")
 
 
+#: Validity findings of the NLP's own trajectory only: a unit that pushes a few newtons more on
+#: the replay, which deviates from the NLP's pressures by up to the tolerance, is that deviation
+#: (the replays of orv_force_tracking and orv_min_energy dip to -10 and -16 N as unit 2 vents).
+NLP_ONLY = ("a unit pushes",)
+
+
 def _replay_warnings(own: list[str], replayed: list[str]) -> list[str]:
     """The replay's physical-validity lines of a kind (the text before its first ':') the
-    NLP's own lines ``own`` do not have, each said to be the replay's."""
-    kinds = {line.split(":", 1)[0] for line in own}
+    NLP's own lines ``own`` do not have (nor :data:`NLP_ONLY`), each said to be the replay's."""
+    kinds = {line.split(":", 1)[0] for line in own} | set(NLP_ONLY)
     return [f"on the replay (the problem's own model under these controls): {line}"
             for line in replayed if line.split(":", 1)[0] not in kinds]
 

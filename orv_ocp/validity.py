@@ -10,13 +10,16 @@ numbers are still the model's, but they describe no physical bundle there):
   control) or a dynamic spool's velocity state;
 - a moving load's plate beyond the FAMs' range (``BundleModel.contraction_range``): past the
   zero-force contraction a FAM would push, past its stretch limit (its fibres straight) its
-  volume would be negative.
+  volume would be negative;
+- a unit that pushes: ``F = P dV/dx`` is negative at a negative gauge pressure (a FAM sucked
+  below the atmosphere), and a braided FAM cannot push its load (its braid buckles).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from .physics.bundle import PRESSURE_MARGIN
 from .trajectory import Trajectory
 
 #: Atmospheric pressure [Pa]: gauge + ATMOSPHERE is absolute.
@@ -32,7 +35,8 @@ def physical_warnings(run: Trajectory, *, max_spool_rate: float | None = None) -
     """One line per violated check on ``run`` (see the module docstring); [] when valid.
     ``max_spool_rate`` [m/s]: the spool speed limit (None: not checked)."""
     lines = [_cavitation(run), _stroke(run),
-             _speed(run, max_spool_rate) if max_spool_rate is not None else "", _fam_range(run)]
+             _speed(run, max_spool_rate) if max_spool_rate is not None else "", _fam_range(run),
+             _pushing(run)]
     return [line for line in lines if line]
 
 
@@ -134,3 +138,32 @@ def _fam_range(run: Trajectory) -> str:
     return (f"contraction beyond the FAMs' range: the plate reaches {x[0, i] * 1e3:.4g} mm from "
             f"t = {when:.4g} s, the range is {lower * 1e3:.4g} to {upper * 1e3:.4g} mm: "
             f"{side}, the results there are not physical")
+
+
+#: A unit pushing by more than this fraction of the run's largest unit force is warned about
+#: where its pressure is also below the model's default floor (``PRESSURE_MARGIN`` of P_s - P_T
+#: below tank) or its contraction past zero force: a venting unit dips to that floor, a few
+#: newtons of push on the shipped problems (where a braided FAM just goes slack: a margin of the
+#: bounds, not a finding); a unit sucked to -68 kPa that holds a step with -41 N is one.
+PUSH_FRACTION = 0.05
+
+
+def _pushing(run: Trajectory) -> str:
+    """A unit pushing (see :data:`PUSH_FRACTION`) with a force it cannot have."""
+    if "unit_force" not in run.signals:
+        return ""
+    model = run.model
+    unit = np.atleast_2d(run.signals["unit_force"])
+    pressure = np.atleast_2d(run.signals["pressure"])
+    floor = model.tank_pressure - PRESSURE_MARGIN * (model.supply_pressure - model.tank_pressure)
+    slack = PUSH_FRACTION * max(float(np.max(np.abs(unit))), 1.0)
+    found = _worst(-unit, (unit < -slack) & ((pressure < floor * (1 + 1e-6)) | (pressure > 0)),
+                   run.t)
+    if found is None:
+        return ""
+    row, i, when, count = found
+    why = ("its pressure below 0 gauge" if run.signals["pressure"][row, i] < 0 else
+           "past its zero-force contraction")
+    return (f"a unit pushes: unit {row + 1}'s force falls to {unit[row, i]:.4g} N from t = "
+            f"{when:.4g} s{_others(count)} ({why}): a braided FAM cannot push its load, the "
+            f"results there are not physical")

@@ -36,7 +36,9 @@ def test_closing_on_a_moving_mass_cavitates():
     run = _run([[0, 0.002], [0.004, 0.002], [0.009, 0.0], [0.05, 0.0]])
     p = run.sample("pressure")
     assert p.min() + ATMOSPHERE < 0
-    assert len(run.warnings) == 1 and run.warnings[0].startswith("cavitation: pressure_1")
+    # (and the FAM sucked below vacuum pushes: F = P dV/dx < 0)
+    assert [w.split(":")[0] for w in run.warnings] == ["cavitation", "a unit pushes"]
+    assert run.warnings[0].startswith("cavitation: pressure_1")
     # found on the integration's dense samples: no later than on the output's, and within
     # one output sample before it
     first = run.t[np.argmax(p + ATMOSPHERE <= 0)]
@@ -53,11 +55,11 @@ def test_a_gauge_pressure_above_minus_one_atmosphere_is_valid():
     lifted[rows] = np.maximum(lifted[rows], -ATMOSPHERE + 1.0)
     run2 = orv_ocp.trajectory.Trajectory(model=run.model, t=run.t, states=lifted,
                                          controls=run.controls, energy_t=run.energy_t)
-    assert physical_warnings(run2, max_spool_rate=0.5) == []
+    assert [w.split(":")[0] for w in physical_warnings(run2, max_spool_rate=0.5)] == ["a unit pushes"]
     lifted[rows[0], 100] = -ATMOSPHERE         # absolute exactly 0 cavitates
     run3 = orv_ocp.trajectory.Trajectory(model=run.model, t=run.t, states=lifted,
                                          controls=run.controls, energy_t=run.energy_t)
-    assert [w.split(":")[0] for w in physical_warnings(run3)] == ["cavitation"]
+    assert [w.split(":")[0] for w in physical_warnings(run3)] == ["cavitation", "a unit pushes"]
 
 
 def test_spool_beyond_stroke_and_too_fast():
@@ -318,3 +320,16 @@ def test_a_start_outside_the_fams_range_is_refused(tmp_path, load, message):
                            str(tmp_path / "o"), "--no-plots"], capture_output=True, text=True)
     assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_a_unit_sucked_below_the_default_floor_that_pushes_is_flagged():
+    # closing on a moving mass sucks the closed FAM below 0 gauge: F = P dV/dx turns into a push
+    # of 310 N that no braid can give; held open, the same fill pushes nothing
+    run = _run([[0, 0.002], [0.004, 0.002], [0.009, 0.0], [0.05, 0.0]])
+    unit = run.signals["unit_force"][0]
+    line = [w for w in run.warnings if w.startswith("a unit pushes: unit 1's force falls to")]
+    assert unit.min() < -300 and line
+    # (found on the integration's dense points: at least as deep as the output's samples)
+    assert float(re.search(r"falls to (\S+) N", line[0]).group(1)) <= unit.min() * (1 - 1e-4)
+    held = _run([[0, 0.002], [0.05, 0.002]])
+    assert not any(w.startswith("a unit pushes") for w in held.warnings)
