@@ -251,7 +251,8 @@ def simulate(problem: Problem | str | Path, *, rtol: float = 1e-8, atol: float =
                            energy_t={k: v[keep] for k, v in energy_t.items()},
                            algebraics=algebraics[:, keep], problem=problem, wall_time=wall,
                            work_books=work, integrator=integrator_plugin(model))
-    run.warnings = physical_warnings(checked, max_spool_rate=problem.valve.max_spool_rate) + notes
+    run.warnings = (physical_warnings(checked, max_spool_rate=problem.valve.max_spool_rate) + notes
+                    + [w for w in [run.books_warning()] if w])
     return run
 
 

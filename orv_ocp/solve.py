@@ -467,7 +467,8 @@ class Solver:
             v = sol.verification
             if ok:      # (what the plant does that the NLP's trajectory does not show)
                 sol.warnings += _replay_warnings(sol.warnings, v.get("warnings", []))
-                sol.warnings += [w for w in (_poor_tracking(sol), _energy_disagreement(sol)) if w]
+                sol.warnings += [w for w in (_poor_tracking(sol), _energy_disagreement(sol),
+                                             sol.books_warning()) if w]
             if violation and status in SUCCESS and not v["passed"]:
                 sol.status += (f"; the replay on the problem's own model deviates from that "
                                f"trajectory by {v['max_deviation']:.3g} (scaled, tolerance "

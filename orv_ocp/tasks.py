@@ -32,6 +32,7 @@ from .reference import Reference, Sine, Steps, Table, fine_times, parse_referenc
 from .statics import (check_command_reach, check_reach, check_rest_contraction, flow_warnings,
                       hold, rest_state)
 from .transcription import SCHEMES, DirectCollocation, OptimalControlProblem
+from .validity import ATMOSPHERE
 
 OBJECTIVES = ("force-tracking", "min-energy")
 INITIAL_STATES = ("reference", "rest")
@@ -150,7 +151,12 @@ def parse_settings(problem: Problem, table: dict | None = None) -> OCPSettings:
         raise ProblemError(f"[ocp] end must be a table of state names to values (got {end_raw!r})")
     if end_raw:         # (read on loading like every key: the names and units now)
         end_values(problem.model(), end_raw)
-    pmin = sec.quantity("pressure_min", "pressure", None) if sec.has("pressure_min") else None
+    # (absolute zero is -atmosphere gauge: no fluid's pressure goes below it)
+    air = getattr(problem, "air", None)
+    vacuum = -(air.atmosphere if air is not None else ATMOSPHERE)
+    pmin = sec.quantity("pressure_min", "pressure", None, rule=lambda p: p > vacuum,
+                        rule_text=f"above absolute zero, {vacuum / 1e3:.6g} kPa gauge"
+                        ) if sec.has("pressure_min") else None
     pmax = sec.quantity("pressure_max", "pressure", None) if sec.has("pressure_max") else None
     if pmin is not None and pmax is not None and pmin >= pmax:
         raise ProblemError(f"[ocp] pressure_min must be below pressure_max (got {describe(pmin, 'pressure')} "

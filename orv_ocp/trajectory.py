@@ -27,6 +27,9 @@ def evaluate_signals(model: BundleModel, states: np.ndarray, algebraics: np.ndar
 
 #: Signals that exist only for a load with a force (see :class:`Trajectory`).
 FORCE_SIGNALS = ("force", "unit_force")
+#: Books that cannot close exactly (air at n != 1) are said not to close beyond this share of the
+#: supply.
+OPEN_BOOKS = 0.01
 
 
 @dataclass
@@ -97,6 +100,20 @@ class Trajectory:
         if not self.model.fluid.exact_books:
             out["energy_residual"] = out["balance_residual"]
         return out
+
+    def books_warning(self) -> str:
+        """A warning where the books cannot close (``fluid.exact_books`` false: air with a
+        polytropic exponent other than 1) and their residual exceeds ``OPEN_BOOKS`` of the
+        supply; '' otherwise (a residual of -26 % of the supply went unsaid at n = 1.4)."""
+        if self.model.fluid.exact_books:
+            return ""
+        books = self.energy
+        residual, supply = balance_residual(books), abs(books["supply"])
+        if not abs(residual) > OPEN_BOOKS * max(supply, 1e-12):
+            return ""
+        return (f"the energy books do not close by {residual:.4g} J ({100 * residual / max(supply, 1e-12):+.3g} % "
+                f"of the supply): with a polytropic exponent other than 1 the exergy books are "
+                f"approximate (docs/model.md, section 10; energy_summary's energy_residual)")
 
     def sample(self, name: str) -> np.ndarray:
         """A state, algebraic variable, control or signal by name, sampled at ``t``: 1-D for

@@ -389,3 +389,27 @@ def test_a_sharp_edged_air_valve_simulates():
     raw["valve"]["radial_clearance"] = "0 mm"
     run = orv_ocp.simulate(orv_ocp.from_dict(raw, source=PROBLEMS / "seed_pneumatic.toml"))
     assert run.energy["supply"] > 0 and abs(run.energy_summary()["balance_residual"]) < 1e-9
+
+
+def test_open_books_at_a_polytropic_exponent_are_said_and_isothermal_ones_are_not():
+    # one FAM filled to 6 bar at n = 1.4: the exergy books miss by -26 % of the supply
+    raw = {"system": "orv", "units": 1, "supply": {"pressure": "6 bar"},
+           "fluid": {"preset": "air", "polytropic_exponent": 1.4},
+           "valve": {"preset": "festo_mpye_5_m5", "supply_port_width": "2000 mm"},
+           "load": {"kind": "isometric", "contraction": "0 mm"},
+           "simulate": {"spool_points": [[0.0, 0.0], [0.004, 0.002], [0.3, 0.002]], "samples": 301}}
+    run = orv_ocp.simulate(orv_ocp.from_dict(raw))
+    residual = run.energy_summary()["energy_residual"]
+    assert residual < -0.2 * run.energy["supply"]
+    line = [w for w in run.warnings if w.startswith("the energy books do not close by")]
+    assert line and f"{residual:.4g} J" in line[0]
+    raw["fluid"]["polytropic_exponent"] = 1.0
+    assert not any("books do not close" in w for w in orv_ocp.simulate(orv_ocp.from_dict(raw)).warnings)
+
+
+def test_a_pressure_bound_below_absolute_zero_is_refused():
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "air_force_tracking.toml").raw)
+    raw["ocp"]["pressure_min"] = "-1.2 bar"
+    with pytest.raises(ProblemError, match=r"\[ocp\] pressure_min must be above absolute zero, "
+                                           r"-101.325 kPa gauge \(got '-1.2 bar'\)"):
+        orv_ocp.from_dict(raw)

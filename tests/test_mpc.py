@@ -87,7 +87,8 @@ def test_generated_c_matches_the_python_step(generated, closed_loop):
     paths = generated
     header = paths["h"].read_text()
     for i, v in enumerate(mpc.model.states):        # the header documents the vectors
-        assert f"x[{i}]  {v.name} [{v.unit}]" in header
+        unit = f"{v.unit}, gauge" if v.dimension == "pressure" else v.unit
+        assert f"x[{i}]  {v.name} [{unit}]" in header
     for name in ("ref [20]", "w [20]", "u [1]", "w_next [20]", "qp_ok [1]"):
         assert name in header, name
     # standalone: only the C library's headers, nothing of CasADi's
@@ -470,6 +471,8 @@ def test_mpc_and_codegen_commands(tmp_path):
     assert proc.returncode == 0, proc.stderr[-1000:]
     for name in ("mpc_step.c", "mpc_step.h", "main.c", "Makefile", "libmpc_step.so", "example.json"):
         assert (tmp_path / "c" / name).exists(), name
+    header = (tmp_path / "c" / "mpc_step.h").read_text()    # (an absolute sensor is 1 bar off)
+    assert "pressure_1 [Pa, gauge]" in header and "pressures are gauge: absolute minus the atmosphere" in header
     make = subprocess.run(["make", "-s", "main"], cwd=tmp_path / "c", capture_output=True, text=True)
     assert make.returncode == 0, make.stderr
     demo = subprocess.run(["./main"], cwd=tmp_path / "c", capture_output=True, text=True)

@@ -84,9 +84,14 @@ def vector_doc(model: BundleModel, step: ca.Function, sample_time: float | None 
              f"horizon N = {N} intervals of {h}; every value in SI units, column vectors of",
              "casadi_real (double), arg[0..2] = x, ref, w and res[0..2] = u, w_next, qp_ok.", "",
              f"x [{len(model.states)}]: the measured state at time t,"]
-    lines += [f"  x[{i}]  {v.name} [{v.unit}]" for i, v in enumerate(model.states)]
+    gauge = lambda v: f"{v.unit}, gauge" if v.dimension == "pressure" else v.unit
+    lines += [f"  x[{i}]  {v.name} [{gauge(v)}]" for i, v in enumerate(model.states)]
+    if any(v.dimension == "pressure" for v in model.states):
+        atm = getattr(model.fluid, "atmosphere", None)
+        lines.append("  (pressures are gauge: absolute minus the atmosphere"
+                     + (f", {atm:g} Pa here" if atm else "") + ")")
     if model.algebraics:
-        names = ", ".join(f"{v.name} [{v.unit}]" for v in model.algebraics)
+        names = ", ".join(f"{v.name} [{gauge(v)}]" for v in model.algebraics)
         lines.append(f"  (the algebraic variables, {names}, are solved inside the step)")
     controls = ", ".join(f"{v.name} [{v.unit}]" for v in model.controls)
     lines += ["", f"ref [{N}]: the force to track [N] at t+h, t+2h, ..., t+Nh (ref[k] at t+(k+1)h).",
