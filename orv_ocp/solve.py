@@ -24,7 +24,7 @@ from .physics.energy import ENERGY_KEYS, throttling_loss
 from .problem import Problem, as_problem
 from .simulate import VALIDITY_SAMPLES, integrator_plugin, replay
 from .sizing import Sizing, sizing
-from .tasks import Task, build_task
+from .tasks import Task, build_task, state_bounds
 from .trajectory import Trajectory, evaluate_signals
 from .validity import physical_warnings
 from .transcription import CollocationNLP
@@ -169,6 +169,40 @@ def _poor_tracking(sol: Solution) -> str:
             f"reference (a larger valve, more units or a slower reference), or the optimum is a "
             f"poor local one (the attempts in solver.strategy may have found lower objectives "
             f"the replay did not confirm)")
+
+
+#: A unit pressure within this share of (P_s - P_T) of a default bound, for more than
+#: BOUND_TIME_SHARE of the horizon, is an active bound worth a warning.
+AT_BOUND, BOUND_TIME_SHARE = 1e-4, 0.02
+
+
+def _default_bound_active(sol: Solution) -> str:
+    """A unit pressure that sits at a pressure bound the problem leaves at its default (2 % beyond
+    tank or supply: no physical limit, a closed unit the load compresses rises above supply) for
+    more than ``BOUND_TIME_SHARE`` of the horizon; '' otherwise (on a dynamic-spool ORV the
+    default pressure_max held unit 1 at 1.02 P_s for 0.2 s: 17.6 N rms, against 2.16 N with
+    pressure_max = 0.9 MPa)."""
+    s, model = sol.task.settings, sol.task.model
+    lo, hi = state_bounds(model, s)
+    span = model.supply_pressure - model.tank_pressure
+    found = []
+    for key, given, side in (("pressure_max", s.pressure_max, hi), ("pressure_min", s.pressure_min, lo)):
+        if given is not None:
+            continue
+        for k in range(model.units):
+            i = model.index(f"pressure_{k + 1}")
+            at = np.abs(sol.states[i] - side[i]) <= AT_BOUND * span
+            share = float(np.mean(at))
+            if share > BOUND_TIME_SHARE:
+                found.append((key, k, side[i], share))
+    if not found:
+        return ""
+    key, k, bound, share = max(found, key=lambda f: f[3])
+    return (f"unit {k + 1}'s pressure sits at the default [ocp] {key} ({bound / 1e3:.4g} kPa gauge, 2 % "
+            f"beyond {'supply' if key == 'pressure_max' else 'tank'}) on {100 * share:.0f} % of the samples"
+            f"{' (and more)' if len(found) > 1 else ''}: a bound of the NLP, not of the plant (a closed "
+            f"unit the load {'compresses rises above supply' if key == 'pressure_max' else 'stretches falls below tank'}); "
+            f"set {key} to what the plant allows")
 
 
 def _energy_disagreement(sol: Solution) -> str:
@@ -468,7 +502,7 @@ class Solver:
             if ok:      # (what the plant does that the NLP's trajectory does not show)
                 sol.warnings += _replay_warnings(sol.warnings, v.get("warnings", []))
                 sol.warnings += [w for w in (_poor_tracking(sol), _energy_disagreement(sol),
-                                             sol.books_warning()) if w]
+                                             sol.books_warning(), _default_bound_active(sol)) if w]
             if violation and status in SUCCESS and not v["passed"]:
                 sol.status += (f"; the replay on the problem's own model deviates from that "
                                f"trajectory by {v['max_deviation']:.3g} (scaled, tolerance "

@@ -454,3 +454,25 @@ def test_of_confirmed_band_misses_the_smallest_is_returned():
     assert sol.stats["band_miss_N"] < 20.0
     assert "misses it by up to 15.9 N" in sol.status or sol.stats["band_miss_N"] == pytest.approx(
         min(float(a["status"].split("misses it by up to ")[1].split(" N")[0]) for a in misses.values()), rel=1e-3)
+
+
+def test_a_pressure_sitting_at_a_default_bound_is_said_so():
+    # a dynamic-spool ORV: while unit 2 de-recruits, the plate squeezes unit 1 against its
+    # part-open supply port and the default pressure_max (supply + 2 %) holds it (17.6 N rms,
+    # against 2.16 N with pressure_max = 0.9 MPa, a new user measured)
+    raw = {"system": "orv", "units": 2, "supply": {"pressure": "0.6 MPa"},
+           "valve": {"preset": "moog_g771", "spool": "dynamic", "natural_frequency": "150 Hz",
+                     "damping": 0.7, "hysteresis": "0.06 mm", "lap": "0.1 mm"},
+           "fam": [{"radius": "4.76 mm", "length": "200 mm"},
+                   {"radius": "5.5 mm", "length": "200 mm", "dead_volume": "3 mL"}],
+           "load": {"kind": "mass-spring", "mass": "1 kg", "stiffness": "50000 N/m", "damping": "2000 N s/m"},
+           "ocp": {"objective": "force-tracking", "horizon": "1 s", "intervals": 50,
+                   "reference": {"kind": "sine", "mean": "150 N", "amplitude": "100 N", "frequency": "1 Hz"}}}
+    sol = Solver(build_task(orv_ocp.from_dict(raw))).solve()
+    p1 = sol.states[sol.task.model.index("pressure_1")]
+    assert np.mean(np.abs(p1 - 1.02 * 0.6e6) < 60.0) > 0.02
+    assert any(w.startswith("unit 1's pressure sits at the default [ocp] pressure_max (612 kPa gauge")
+               for w in sol.warnings)
+    raw["ocp"]["pressure_max"] = "0.9 MPa"          # stated: no such line
+    stated = Solver(build_task(orv_ocp.from_dict(raw))).solve()
+    assert not any("sits at the default [ocp] pressure_max" in w for w in stated.warnings)
