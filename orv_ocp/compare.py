@@ -29,7 +29,7 @@ from .errors import ProblemError
 from .physics.energy import ENERGY_KEYS
 from .problem import Problem, as_problem, from_dict
 from .solve import SUCCESS, Solution, Solver
-from .strategy import on_grid, solve_verified
+from .strategy import on_grid, pressure_bounds, solve_verified
 from .tasks import build_task
 
 SYSTEMS = ("orv", "mvs", "semu")
@@ -200,7 +200,7 @@ def compare(problem: Problem | str | Path, *, semu: bool = False, options: dict 
     mvs_task = _task(problem, "mvs")
     # the ORV's strategy widened the pressure bounds (after an NLP IPOPT called infeasible):
     # the other systems get the same task
-    same = (_bounds(orv.task.settings) != _bounds(orv_task.settings)
+    same = (pressure_bounds(orv.task.settings) != pressure_bounds(orv_task.settings)
             and (lambda t: build_task(t.problem, dataclasses.replace(
                 t.settings, pressure_min=orv.task.settings.pressure_min,
                 pressure_max=orv.task.settings.pressure_max))))
@@ -239,15 +239,11 @@ def compare(problem: Problem | str | Path, *, semu: bool = False, options: dict 
     return Comparison(problem, solutions, seeds, attempts_json)
 
 
-def _bounds(settings) -> tuple:
-    return settings.pressure_min, settings.pressure_max
-
-
 def _said_unlike(solutions: dict, problem: Problem) -> None:
     """Warnings where the systems' rows are not one task's: solved under different pressure
     bounds (one system's strategy widened them after an NLP IPOPT called infeasible), or one
     unit (the ORV and the MVS are then the same valve)."""
-    bounds = {name: _bounds(sol.task.settings) for name, sol in solutions.items()}
+    bounds = {name: pressure_bounds(sol.task.settings) for name, sol in solutions.items()}
     if len(set(bounds.values())) > 1:
         said = "; ".join(f"{name.upper()} {_range(b)}" for name, b in bounds.items())
         for sol in solutions.values():

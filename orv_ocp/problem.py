@@ -22,7 +22,8 @@ from .checks import Section, check_keys, unknown_key
 from .errors import ProblemError
 from .physics.bundle import BundleModel
 from .physics.fluids import STANDARD_ATMOSPHERE, Air, Liquid
-from .physics.fam import FREE_STRAIN_MAX_PRESSURE, MAGIC_ANGLE, TonduLopezFAM, free_strain_polynomial
+from .physics.fam import (FREE_STRAIN_MAX_PRESSURE, MAGIC_ANGLE, TonduLopezFAM, contraction_range,
+                          free_strain_polynomial)
 from .physics.loads import FreeLoad, IsometricLoad, MassSpringLoad
 from .physics.orifice import PneumaticOrifice, flow_coefficient
 from .physics.spool import DynamicSpool, IdealSpool
@@ -529,8 +530,7 @@ def _load(sec: Section, fams, supply_pressure: float) -> LoadSpec:
                     f"{math.degrees(f.braid_angle):.4g} deg: zero force at {f.max_strain:.3f})")
         return LoadSpec(kind)
     if kind == "isometric":
-        shortest = min(f.length * f.max_strain for f in fams)
-        stretch = max(f.length * f.min_strain for f in fams)
+        stretch, shortest = contraction_range(fams)
         x0 = sec.quantity("contraction", "length", rule=lambda x: stretch < x < shortest,
                           rule_text=f"between the stretch limit l0 (1 - 1/cos(braid_angle)) "
                                     f"({stretch:.4g} m: the braid's fibres straight, no volume) "

@@ -160,7 +160,7 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
             return other
     sol.stats["strategy"] = {"attempts": log, "intervals": sol.nlp.layout.intervals,
                              "time_s": time.perf_counter() - started}
-    if _pressures(sol.task.settings) != _pressures(task.settings):
+    if pressure_bounds(sol.task.settings) != pressure_bounds(task.settings):
         sol.warnings += [w for w in [_beyond_bounds(sol, sol.task.settings)] if w]
     lower = _lower_unconverged(sol, log)
     if lower:
@@ -197,7 +197,7 @@ def _locally_infeasible(sol: Solution, log: list) -> str:
     relaxed = [f"the force band elastic (penalty {s.band_penalty:g})" if s.band_penalty else "",
                "the pressures from {:.4g} to {:.4g} MPa".format(s.pressure_min / 1e6,
                                                                    s.pressure_max / 1e6)
-               if _pressures(s) != _pressures(parse_settings(sol.task.problem)) else ""]
+               if pressure_bounds(s) != pressure_bounds(parse_settings(sol.task.problem)) else ""]
     relaxed = " and ".join(r for r in relaxed if r)
     w = sol.stats.get("worst_violation")
     when = "" if not w else (f"at t = {w['t_start']:.4g} s" if w["t_start"] == w["t_end"]
@@ -317,7 +317,8 @@ def _restarts(task: Task) -> list[tuple[str, object, bool, bool]]:
     return out
 
 
-def _pressures(settings) -> tuple:
+def pressure_bounds(settings) -> tuple:
+    """``[ocp] pressure_min, pressure_max`` of ``settings`` [Pa gauge, None where unset]."""
     return settings.pressure_min, settings.pressure_max
 
 

@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 
 from .energy import ENERGY_KEYS, power_terms
-from .fam import TonduLopezFAM
+from .fam import TonduLopezFAM, contraction_range
 from .fluids import Air, Liquid
 from .loads import FreeLoad, IsometricLoad, MassSpringLoad
 from .spool import DynamicSpool, IdealSpool
@@ -311,8 +311,7 @@ class BundleModel:
         """The FAMs' physical range of the contraction [m]: from the stretch limit (where the
         most restrictive FAM's braid fibres lie straight and its volume is 0) to the
         zero-force contraction (past it a FAM would push)."""
-        return (max(f.length * f.min_strain for f in self.fams),
-                min(f.length * f.max_strain for f in self.fams))
+        return contraction_range(self.fams)
 
     def rest_contraction(self, pressure: Sequence[float]) -> float:
         """Contraction [m] at which a mass-spring load is in static equilibrium with the units at

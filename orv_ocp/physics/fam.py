@@ -66,6 +66,13 @@ class TonduLopezFAM:
         return pressure * self.volume_gradient(eps)
 
 
+def contraction_range(fams) -> tuple[float, float]:
+    """The physical range of a bundle's common contraction [m]: from the stretch limit of the
+    most restrictive FAM (its fibres straight, volume 0) to the zero-force contraction of the
+    most restrictive one (past it a FAM would push)."""
+    return (max(f.length * f.min_strain for f in fams), min(f.length * f.max_strain for f in fams))
+
+
 # Jenkins et al. free-strain fit (seed eq. 14), P in Pa.
 FREE_STRAIN_COEFFS = (1.242e-18, -2.167e-12, 1.342e-6, -0.0377)
 #: Upper end of the pressure range the free-strain fit was made for [Pa].
