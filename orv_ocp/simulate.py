@@ -18,6 +18,7 @@ import numpy as np
 
 from .capture import held, native_stderr_held
 from .errors import ProblemError, SolveError
+from .hysteresis import exact_commands, has_hysteresis, without_hysteresis
 from .physics.bundle import BundleModel
 from .physics.energy import ENERGY_KEYS
 from .problem import Problem, as_problem
@@ -157,7 +158,41 @@ def integrate(model: BundleModel, x0: np.ndarray, grid: np.ndarray, coeffs: np.n
     :data:`MAX_ORDER`, else :data:`SAFE_ORDER` (:func:`run_robust`). Where the integrator fails
     with the books under its error control, the run is integrated again with the states alone
     controlled (a note in ``notes``: a 3-unit MVS on a sharp seed valve met a NaN in the step
-    the compression book's control chose, and runs without it)."""
+    the compression book's control chose, and runs without it). A dynamic spool's hysteresis
+    is the exact sign (:mod:`~orv_ocp.hysteresis`): the model without it, under the equivalent
+    commands on the grid refined by the spool's stick and reversal events."""
+    grid = np.asarray(grid, float)
+    if has_hysteresis(model):
+        fine, equivalent, keep = exact_commands(model, x0, grid, coeffs)
+        x, z, q = _halved_on_failure(without_hysteresis(model), x0, fine, equivalent, rtol,
+                                     atol, notes, work_books)
+        return x[:, keep], z[:, keep], q[:, keep]
+    return _halved_on_failure(model, x0, grid, coeffs, rtol, atol, notes, work_books)
+
+
+def _halved_on_failure(model, x0, grid, coeffs, rtol, atol, notes, work_books):
+    """:func:`_integrate_once`; where it fails, each half of the grid on its own, the second
+    from the first's end (recursively, down to one interval). CVODES with many output times
+    keeps its history across the commands' jumps there: after a long step (a stuck spool, the
+    pressures settled) the first step past a jump can fail its error test to the smallest step
+    size, where an integrator started at the jump does not (casadi/casadi#3189)."""
+    try:
+        return _integrate_once(model, x0, grid, coeffs, rtol, atol, notes, work_books)
+    except SolveError:
+        if len(grid) <= 2:
+            raise
+    m = len(grid) // 2
+    xa, za, qa = _halved_on_failure(model, x0, grid[:m + 1], coeffs[:, :m + 1], rtol, atol,
+                                    notes, work_books)
+    xb, zb, qb = _halved_on_failure(model, xa[:, -1], grid[m:], coeffs[:, m:], rtol, atol,
+                                    notes, work_books)
+    return (np.hstack([xa, xb[:, 1:]]), np.hstack([za, zb[:, 1:]]),
+            np.hstack([qa, qb[:, 1:] + qa[:, -1:]]))
+
+
+def _integrate_once(model, x0, grid, coeffs, rtol, atol, notes, work_books):
+    """One integrator over ``grid`` (:func:`integrate`, whose fallbacks on the BDF order and on
+    the books' error control are here)."""
     nu = len(model.controls)
     u0 = coeffs[:nu, 1] + coeffs[nu:, 1] * grid[0] if coeffs.shape[1] > 1 else coeffs[:nu, 0]
     try:
@@ -301,6 +336,16 @@ def interval_errors(model: BundleModel, t_grid: np.ndarray, states: np.ndarray,
     made*: an interval the grid does not resolve has a large local error, while intervals that
     only carry an earlier error forward (a closed unit holds whatever pressure it was left at)
     have small ones."""
+    N = len(t_grid) - 1
+    x0, U = np.asarray(states, float)[:, :N], np.asarray(controls, float)[:, :N]
+    segments = [[(t_grid[k + 1] - t_grid[k], U[:, k])] for k in range(N)]
+    if has_hysteresis(model):       # each interval's spool events, from its own start state
+        for k in range(N):
+            fine, eq, _ = exact_commands(model, x0[:, k], t_grid[k:k + 2],
+                                         np.vstack([np.repeat(U[:, k:k + 1], 2, axis=1),
+                                                    np.zeros((len(U), 2))]))
+            segments[k] = [(fine[i] - fine[i - 1], eq[:len(U), i]) for i in range(1, len(fine))]
+        model = without_hysteresis(model)
     nx, nz, nu = len(model.states), len(model.algebraics), len(model.controls)
     zx, za, p = ca.SX.sym("zx", nx), ca.SX.sym("za", nz), ca.SX.sym("p", 1 + nu)
     S, Sz = ca.DM(model.state_scale), ca.DM(model.algebraic_scale)
@@ -312,26 +357,37 @@ def interval_errors(model: BundleModel, t_grid: np.ndarray, states: np.ndarray,
     opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 100000, "show_eval_warnings": False}
     F = {order: ca.integrator("interval", integrator_plugin(model), dae, 0.0, 1.0,
                               {**opts, "max_order": order}) for order in (MAX_ORDER, SAFE_ORDER)}
-    N = len(t_grid) - 1
     scale = model.state_scale
-    x0, U = np.asarray(states, float)[:, :N], np.asarray(controls, float)[:, :N]
-    params = np.vstack([np.diff(t_grid)[None, :], U])
-    z0 = model.solve_algebraic(x0, U) / model.algebraic_scale[:, None] if nz else None
     errors = np.full(N, np.inf)
+    first = np.array([segment[0][1] for segment in segments]).T
+    z0 = model.solve_algebraic(x0, first) / model.algebraic_scale[:, None] if nz else None
     with held(2):           # (what SUNDIALS says of a failing interval: the inf is the finding)
-        _local_errors(F, x0, z0, params, states, scale, errors)
+        for k in range(N):  # one by one: a failing interval is itself the finding
+            end = _interval_end(model, F, x0[:, k], None if z0 is None else z0[:, k],
+                                segments[k], scale)
+            if end is not None:
+                err = float(np.max(np.abs(end - states[:, k + 1] / scale)))
+                errors[k] = err if np.isfinite(err) else np.inf
     return errors
 
 
-def _local_errors(F: dict, x0, z0, params, states, scale, errors) -> None:
-    """Fill ``errors`` (N,) with each interval's scaled end-state error (inf where it fails)."""
-    nz_given = z0 is not None
-    for k in range(len(errors)):      # one by one: a failing interval is itself the finding
+def _interval_end(model, F: dict, x0, z0, segments, scale):
+    """The scaled end state of one interval integrated through its ``segments`` ((h, u): one,
+    or a dynamic spool's stick and reversal pieces) from ``x0`` [SI] (``z0``: the scaled
+    algebraic start of the first, None without algebraic variables); None where it fails."""
+    x = np.asarray(x0, float) / scale
+    for i, (h, u) in enumerate(segments):
+        if z0 is None:
+            z0 = []
+        elif i:
+            z0 = (model.solve_algebraic((x * scale)[:, None], np.asarray(u)[:, None])[:, 0]
+                  / model.algebraic_scale)
         for order in (MAX_ORDER, SAFE_ORDER):
             try:
-                out = F[order](x0=x0[:, k] / scale, z0=z0[:, k] if nz_given else [], p=params[:, k])
+                x = np.array(F[order](x0=x, z0=z0, p=np.r_[h, u])["xf"]).ravel()
+                break
             except RuntimeError:
                 continue
-            err = float(np.max(np.abs(np.array(out["xf"]).ravel() - states[:, k + 1] / scale)))
-            errors[k] = err if np.isfinite(err) else np.inf
-            break
+        else:
+            return None
+    return x

@@ -131,3 +131,24 @@ class DynamicSpool:
         friction = self.hysteresis * ca.tanh(v / self.hysteresis_velocity)
         accel = w * w * (self.gain * control - s - friction) - 2.0 * self.damping * w * v
         return [v, accel]
+
+    def motion(self, s0: float, v0: float, t, alpha: float, beta: float):
+        """The exact solution of :meth:`rates`' equation with the friction a given constant
+        (folded into the forcing): ``s''/w_v^2 + 2 D_v s'/w_v + s = alpha + beta t`` [m], from
+        ``s0`` [m], ``v0`` [m/s] at t = 0; (s, s') at the times ``t`` [s] (an array). Under-,
+        critically and over-damped in one form (w_d = w_v sqrt(1 - D_v^2), complex beyond
+        D_v = 1); ``t`` should stay within a few hundred 1/w_v (the over-damped branch's cosh)."""
+        w, zeta = self.omega, self.damping
+        t = np.asarray(t, float)
+        e0 = s0 - (alpha - 2.0 * zeta * beta / w)       # off the particular solution
+        ed0 = v0 - beta
+        wd = np.sqrt(complex(w * w * (1.0 - zeta * zeta)))
+        x = wd * t
+        small = np.abs(x) < 1e-4
+        safe = np.where(small, 1.0, x)
+        cos = np.where(small, 1.0 - x * x / 2.0, np.cos(safe)).real
+        sinc = np.where(small, t * (1.0 - x * x / 6.0), np.sin(safe) / (wd if wd != 0 else 1.0)).real
+        decay = np.exp(-zeta * w * t)
+        s = alpha - 2.0 * zeta * beta / w + beta * t + decay * (e0 * cos + (ed0 + zeta * w * e0) * sinc)
+        v = beta + decay * (ed0 * cos - (w * w * e0 + zeta * w * ed0) * sinc)
+        return s, v
