@@ -17,6 +17,7 @@ import numpy as np
 
 from .errors import SolveError
 from .capture import native_stderr_held
+from .hysteresis import without_stiction
 from .simulate import SAFE_ORDER, bundle_integrator, run_integrator
 from .statics import hold, rest_state
 from .tasks import Task
@@ -139,7 +140,10 @@ def _law(task: Task, x, r, gain: float = PRESSURE_GAIN):
 
 
 def _closed_loop(task: Task, times: np.ndarray, targets: np.ndarray, gain: float) -> np.ndarray:
-    model = task.model
+    # (a dynamic spool's friction without its stiction: a servo loop on a spool that sticks
+    # hunts in a stick-slip cycle, and the guess chatters: 9 to 21 sign flips of its velocity
+    # against 4 at most)
+    model = without_stiction(task.model)
     r = ca.SX.sym("r", targets.shape[0])
     x0, law = task.x0, ca.Function("law", [model.x, r], [_law(task, model.x, r, gain)])
     try:

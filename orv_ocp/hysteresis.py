@@ -35,8 +35,11 @@ CHUNK = 64
 SNAP = 1e-10
 #: More events than this in one interval is refused (a Coulomb spool stops in finitely many).
 MAX_EVENTS = 10000
+#: A pull that exceeds f_hs by less than this fraction of it holds the spool (rounding: a
+#: spool let slide on a pull f_hs (1 + 1e-16) turns at once, and again, without end).
+HOLD_TOLERANCE = 1e-9
 
-_FREE: "weakref.WeakKeyDictionary[BundleModel, BundleModel]" = weakref.WeakKeyDictionary()
+_VARIANTS: "weakref.WeakKeyDictionary[BundleModel, dict]" = weakref.WeakKeyDictionary()
 
 
 def has_hysteresis(model: BundleModel) -> bool:
@@ -47,12 +50,25 @@ def has_hysteresis(model: BundleModel) -> bool:
 
 def without_hysteresis(model: BundleModel) -> BundleModel:
     """The same model with f_hs = 0 (built once per model)."""
-    if model not in _FREE:
-        spool = dataclasses.replace(model.spool, hysteresis=0.0)
-        _FREE[model] = BundleModel(valve=model.valve, spool=spool, fams=model.fams,
-                                   load=model.load, supply_pressure=model.supply_pressure,
-                                   tank_pressure=model.tank_pressure, fluid=model.fluid)
-    return _FREE[model]
+    return _variant(model, hysteresis=0.0)
+
+
+def without_stiction(model: BundleModel) -> BundleModel:
+    """The same model with its friction stand-in's stiction dropped (:meth:`~orv_ocp.physics.
+    spool.DynamicSpool.friction`); the model itself where it has none."""
+    return _variant(model, stiction=0.0) if has_hysteresis(model) else model
+
+
+def _variant(model: BundleModel, **spool) -> BundleModel:
+    """The model with ``spool``'s fields replaced in its spool (built once per model and change)."""
+    key = tuple(sorted(spool.items()))
+    built = _VARIANTS.setdefault(model, {})
+    if key not in built:
+        built[key] = BundleModel(valve=model.valve, spool=dataclasses.replace(model.spool, **spool),
+                                 fams=model.fams, load=model.load,
+                                 supply_pressure=model.supply_pressure,
+                                 tank_pressure=model.tank_pressure, fluid=model.fluid)
+    return built[key]
 
 
 def exact_commands(model: BundleModel, x0: np.ndarray, grid: np.ndarray, coeffs: np.ndarray
@@ -85,6 +101,7 @@ def _schedule(spool, s: float, v: float, grid: np.ndarray, c0: np.ndarray, c1: n
     """One spool's events and equivalent command from (s [m], v [m/s]) at grid[0]: the times
     (grid[0], then each segment's end) and each segment's (c0, c1), index i on (t[i-1], t[i]]."""
     K, f = spool.gain, spool.hysteresis
+    held = f * (1.0 + HOLD_TOLERANCE)
     times, e0, e1 = [grid[0]], [0.0], [0.0]
     mode = None                         # +1 / -1 sliding, 0 stuck; decided at the first point
     for k in range(1, len(grid)):
@@ -99,10 +116,10 @@ def _schedule(spool, s: float, v: float, grid: np.ndarray, c0: np.ndarray, c1: n
             mode = int(np.sign(v))
         for _ in range(MAX_EVENTS):
             if mode == 0:
-                if abs(pull(t)) > f:                   # the pull beats the friction: it slides
+                if abs(pull(t)) > held:                # the pull beats the friction: it slides
                     mode, v = int(np.sign(pull(t))), 0.0
                     continue
-                end = _unsticks(K, f, s, u0, u1, t, b)
+                end = _unsticks(K, held, s, u0, u1, t, b)
                 if end < b - snap:
                     times.append(end), e0.append(s / K), e1.append(0.0)
                     mode, t, v = int(np.sign(K * u1)), end, 0.0
@@ -116,7 +133,7 @@ def _schedule(spool, s: float, v: float, grid: np.ndarray, c0: np.ndarray, c1: n
                 break
             # the velocity vanished: the spool sticks, or the pull turns it back
             v = 0.0
-            mode = 0 if abs(pull(t)) <= f else int(np.sign(pull(t)))
+            mode = 0 if abs(pull(t)) <= held else int(np.sign(pull(t)))
         else:
             raise RuntimeError(f"the spool's hysteresis: more than {MAX_EVENTS} events on "
                                f"t = {a:.6g} to {b:.6g} s")

@@ -103,6 +103,9 @@ class ValveSpec:
     hysteresis_velocity: float
     sonic_conductance: float = 0.0
     critical_pressure_ratio: float = 0.0
+    #: the NLP's friction stand-in's stiction (1: the problem's; 0: none, for the continuation's
+    #: first NLP: :meth:`widened`, :meth:`~orv_ocp.physics.spool.DynamicSpool.friction`)
+    stiction: float = 1.0
 
     @property
     def flow_coefficient(self) -> float:
@@ -114,13 +117,16 @@ class ValveSpec:
 
     def widened(self, factor: float) -> dict[str, float]:
         """Overrides that make the valve's numerical stand-ins ``factor`` times wider: the
-        ``tanh(s' / v_h)`` for the dynamic spool's hysteresis ``sign(s')`` (v_h
-        ``hysteresis_velocity`` [m/s]). Empty where the valve has none (no hysteresis, an ideal
-        spool), or for ``factor`` 1. The solve strategy's first solve may use them
-        (``[ocp] continuation``); the replay never does."""
+        smooth friction that stands in for the dynamic spool's hysteresis ``f_hs sign(s')``
+        (:meth:`~orv_ocp.physics.spool.DynamicSpool.friction`) with its width v_h
+        (``hysteresis_velocity`` [m/s]) ``factor`` times wider and without its stiction (a
+        spool held by its friction answers no small change of its command: an NLP started
+        where the spools stick would find every direction flat). Empty where the valve has
+        none (no hysteresis, an ideal spool), or for ``factor`` 1. The solve strategy's first
+        solve may use them (``[ocp] continuation``); the replay never does."""
         if factor == 1.0 or self.spool != "dynamic" or self.hysteresis == 0.0:
             return {}
-        return {"hysteresis_velocity": factor * self.hysteresis_velocity}
+        return {"hysteresis_velocity": factor * self.hysteresis_velocity, "stiction": 0.0}
 
 
 @dataclass(frozen=True)
@@ -200,7 +206,7 @@ class Problem:
         valve = {"orv": ORV, "mvs": MVS}[self.system](ports, self.units, feed)
         spool = (IdealSpool(v.max_spool_rate) if v.spool == "ideal" else
                  DynamicSpool(v.natural_frequency, v.damping, v.gain, v.hysteresis,
-                              v.hysteresis_velocity, v.max_spool_rate))
+                              v.hysteresis_velocity, v.max_spool_rate, v.stiction))
         load = {"free": lambda: FreeLoad(),
                 "isometric": lambda: IsometricLoad(self.load.contraction),
                 "mass-spring": lambda: MassSpringLoad(self.load.mass, self.load.stiffness,

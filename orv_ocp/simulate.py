@@ -150,7 +150,8 @@ def affine_integrator(model: BundleModel, grid: np.ndarray, *, rtol: float = 1e-
 
 def integrate(model: BundleModel, x0: np.ndarray, grid: np.ndarray, coeffs: np.ndarray, *,
               rtol: float = 1e-8, atol: float = 1e-9, notes: list | None = None,
-              work_books: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              work_books: bool = False, exact_hysteresis: bool = True
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Integrate from ``x0`` [SI] over ``grid``; ``coeffs`` (2 nu, N): column k holds (c0, c1)
     of the control on (grid[k-1], grid[k]]. Returns states (nx, N) and algebraic variables
     (nz, N) [SI] and the energy books accumulated at every grid point (len(ENERGY_KEYS), N) [J],
@@ -160,9 +161,10 @@ def integrate(model: BundleModel, x0: np.ndarray, grid: np.ndarray, coeffs: np.n
     controlled (a note in ``notes``: a 3-unit MVS on a sharp seed valve met a NaN in the step
     the compression book's control chose, and runs without it). A dynamic spool's hysteresis
     is the exact sign (:mod:`~orv_ocp.hysteresis`): the model without it, under the equivalent
-    commands on the grid refined by the spool's stick and reversal events."""
+    commands on the grid refined by the spool's stick and reversal events (``exact_hysteresis``
+    False: the model's own ``tanh`` stand-in, as an NLP has it)."""
     grid = np.asarray(grid, float)
-    if has_hysteresis(model):
+    if exact_hysteresis and has_hysteresis(model):
         fine, equivalent, keep = exact_commands(model, x0, grid, coeffs)
         x, z, q = _halved_on_failure(without_hysteresis(model), x0, fine, equivalent, rtol,
                                      atol, notes, work_books)
@@ -308,11 +310,12 @@ def prescribed_controls(model: BundleModel, points: np.ndarray, grid: np.ndarray
 
 
 def replay(model: BundleModel, x0: np.ndarray, t_grid: np.ndarray, controls: np.ndarray,
-           times: np.ndarray, *, rtol: float = 1e-8, atol: float = 1e-9):
+           times: np.ndarray, *, rtol: float = 1e-8, atol: float = 1e-9,
+           exact_hysteresis: bool = True):
     """Play piecewise-constant ``controls`` (nu, N) [SI] on ``t_grid`` (N + 1 times) into the
     plant from ``x0``; sample at ``times`` (sorted, within the grid, containing every grid
     point). Returns states (nx, len(times)), algebraic variables (nz, len(times)) and the
-    energy books there (len(ENERGY_KEYS), len(times))."""
+    energy books there (len(ENERGY_KEYS), len(times)). ``exact_hysteresis``: :func:`integrate`'s."""
     nu = len(model.controls)
     times = np.asarray(times, float)
     coeffs = np.zeros((2 * nu, len(times)))
@@ -321,7 +324,8 @@ def replay(model: BundleModel, x0: np.ndarray, t_grid: np.ndarray, controls: np.
         k = min(max(np.searchsorted(t_grid, mid) - 1, 0), controls.shape[1] - 1)
         coeffs[:nu, i] = controls[:, k]
     coeffs[:, 0] = coeffs[:, 1] if len(times) > 1 else 0.0
-    return integrate(model, x0, times, coeffs, rtol=rtol, atol=atol)
+    return integrate(model, x0, times, coeffs, rtol=rtol, atol=atol,
+                     exact_hysteresis=exact_hysteresis)
 
 
 def interval_errors(model: BundleModel, t_grid: np.ndarray, states: np.ndarray,

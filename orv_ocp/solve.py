@@ -19,6 +19,7 @@ import numpy as np
 from .compiled import FunctionCompiler, c_compiler
 from .errors import ProblemError, SolveError
 from .feedforward import feedforward_guess
+from .hysteresis import has_hysteresis
 from .ipopt_check import check_ipopt_options
 from .physics.energy import ENERGY_KEYS, throttling_loss
 from .problem import Problem, as_problem
@@ -525,6 +526,12 @@ class Solver:
                               f"{v['tolerance']:g}) in {v['worst_state']} at t = "
                               f"{v['worst_time']:.4g} s, force rms {v.get('force_rms', float('nan')):.3g} "
                               f"of the peak (limit {FORCE_RMS_LIMIT:g})")
+            if ok and not v["passed"] and v.get("stand_in", {}).get("passed"):
+                h = v["stand_in"]
+                sol.status += (f"; on the NLP's hysteresis stand-in, tanh(s'/v_h) with v_h = "
+                               f"{h['hysteresis_velocity'] * 1e3:.3g} mm/s, it deviates by "
+                               f"{h['max_deviation']:.3g} (force rms {h['force_rms']:.3g}): an "
+                               f"optimum of the stand-in, not of the spool's friction sign")
         return sol
 
 
@@ -592,10 +599,13 @@ def verify_by_replay(sol: Solution, x0: np.ndarray, band: bool = True) -> dict:
                        algebraics=dense_alg)
     found = physical_warnings(plant, max_spool_rate=task.problem.valve.max_spool_rate)
     band_check = _band_on_replay(sol, force, peak) if band else {}
+    passed = bool(dev.max() <= tol and force_rms <= FORCE_RMS_LIMIT
+                  and band_check.get("band_held", True))
     return {
-        "passed": bool(dev.max() <= tol and force_rms <= FORCE_RMS_LIMIT
-                       and band_check.get("band_held", True)),
+        "passed": passed,
         **band_check,
+        **({} if passed or not has_hysteresis(model) else
+           {"stand_in": _on_the_stand_in(sol, x0, peak)}),
         "warnings": found,
         "tolerance": tol, "force_rms_limit": FORCE_RMS_LIMIT,
         "max_deviation": float(dev.max()), "force_rms": force_rms,
@@ -608,6 +618,26 @@ def verify_by_replay(sol: Solution, x0: np.ndarray, band: bool = True) -> dict:
         "energy": replay_books,
         "supply_energy_difference": (replay_books["supply"] - sol.energy["supply"]) / supply,
     }
+
+
+def _on_the_stand_in(sol: Solution, x0: np.ndarray, peak: float) -> dict:
+    """A dynamic spool's failed replay replayed again on the NLP's own model, the hysteresis's
+    ``tanh(s' / v_h)`` stand-in in place of the sign (at the samples): where that passes, the
+    optimum is one of the stand-in (a spool the NLP lets creep where the friction holds it, or
+    slide where it sticks), not of a grid too coarse. ``hysteresis_velocity`` [m/s] the NLP's
+    v_h, ``max_deviation``, ``force_rms`` and ``passed`` as for the replay."""
+    model = sol.task.model
+    try:
+        states, algebraics, _ = replay(model, x0, sol.nlp.t_grid, sol.controls_grid, sol.t,
+                                       exact_hysteresis=False)
+    except Exception:
+        return {"passed": False}
+    dev = float(np.max(np.abs(states - sol.states) / model.state_scale[:, None]))
+    force = evaluate_signals(model, states, algebraics, sol.controls)["force"][0]
+    force_rms = float(np.sqrt(np.mean((force - sol.signals["force"][0]) ** 2)) / peak)
+    return {"hysteresis_velocity": model.spool.hysteresis_velocity, "max_deviation": dev,
+            "force_rms": force_rms,
+            "passed": dev <= sol.task.settings.verify_tolerance and force_rms <= FORCE_RMS_LIMIT}
 
 
 def _band_on_replay(sol: Solution, force: np.ndarray, peak: float) -> dict:

@@ -73,6 +73,12 @@ LOWER_FACTOR = 10.0
 PENALTY_STEPS, PENALTY_STEP = 2, 100.0
 #: An interval whose own (local) error exceeds this fraction of the tolerance is refined.
 LOCAL_FRACTION = 0.25
+#: After the continuation's NLP without stiction, the problem's friction stand-in's width with
+#: its stiction raised in these steps, each from the last; the first that verifies ends them (a
+#: spool the friction holds answers no small change of its command: from a start where it
+#: sticks, IPOPT finds every direction flat. Battery cases 003 and 006: from the continuation
+#: straight to stiction 1, IPOPT called the NLP infeasible; in these steps 003 verified at 0.99)
+STICTION_STEPS = (0.0, 0.9, 0.99, 1.0)
 
 
 def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | None = None,
@@ -227,9 +233,25 @@ def _continued(task: Task, solver: Solver, log: list, options) -> Solution | Non
     log.append({**_entry(f"continuation: stand-ins x{factor:g}", wide), "verified": False})
     if wide.stats["return_status"] not in SUCCESS:
         return None
-    sol = solver.solve(guess=wide.primal, near=True)
-    log.append(_entry("first, from the continuation", sol))
-    return sol if sol.stats["return_status"] in SUCCESS else None
+    latest, best = wide, None
+    for stiction in STICTION_STEPS:
+        if stiction == 1.0:
+            step = solver.solve(guess=latest.primal, near=True)
+            name = "first, from the continuation"
+        else:
+            settings = dataclasses.replace(task.settings, stiction=stiction)
+            step = Solver(build_task(task.problem, settings), options=options,
+                          compiler=False).solve(guess=latest.primal, near=True)
+            name = f"continuation: stiction {stiction:g}"
+        log.append(_entry(name, step))
+        if step.stats["return_status"] not in SUCCESS:
+            break
+        latest = step
+        if best is None or _rank(step) <= _rank(best):
+            best = step
+        if step.success:
+            break
+    return best
 
 
 def _refined(coarse: Solution, finer, name: str, log: list, options) -> Solution:

@@ -95,6 +95,10 @@ class OCPSettings:
     #: set by the solve strategy, not by a problem file: this NLP's stand-ins are this many
     #: times wider than the problem's (1: the problem's own)
     widen: float = 1.0
+    #: set by the solve strategy, not by a problem file: the friction stand-in's stiction, where
+    #: no widening (``widen``) drops it (1: the problem's stand-in; :meth:`~orv_ocp.physics.
+    #: spool.DynamicSpool.friction`)
+    stiction: float = 1.0
     #: the objective's size, which IPOPT measures it against: it sees J / objective_scale, and
     #: its absolute tolerances (tol 1e-6, acceptable_tol 1e-4) apply to that. 1: unscaled.
     #: A force-tracking optimum costs 1e-8 to 1e-3, below those tolerances; 1e-6 (the cost of
@@ -106,7 +110,7 @@ class OCPSettings:
 
 #: Every key an ``[ocp]`` table may hold.
 #: (The solve strategy's own fields are no file key.)
-STRATEGY_FIELDS = ("band_penalty", "control_hold", "widen")
+STRATEGY_FIELDS = ("band_penalty", "control_hold", "widen", "stiction")
 OCP_KEYS = tuple(f.name for f in fields(OCPSettings) if f.name not in STRATEGY_FIELDS)
 
 
@@ -386,6 +390,8 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
         check_settings(settings, problem)
     s = settings or parse_settings(problem)
     overrides = problem.valve.widened(s.widen)
+    if s.stiction != 1.0 and problem.valve.widened(2.0):    # (a spool with a friction stand-in)
+        overrides.setdefault("stiction", s.stiction)
     if not problem.smoothing_free:
         overrides.update(crossflow_gate=s.crossflow_gate, crossflow_width=s.crossflow_width,
                          opening_smoothing=s.opening_smoothing)

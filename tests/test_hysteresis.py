@@ -115,3 +115,23 @@ def test_the_loop_is_rate_independent_and_two_f_hs_wide():
         lag = F_HS + 2 * np.abs(slope) / model.spool.omega    # the friction, and the damping's
         np.testing.assert_allclose(target[up] - x[0, up], lag[up], atol=1e-3 * F_HS)
         np.testing.assert_allclose(x[0, down] - target[down], lag[down], atol=1e-3 * F_HS)
+
+
+def test_the_mpc_plant_sticks_and_reverses_as_a_simulation_does():
+    from orv_ocp.mpc.controller import plant_step
+
+    model = _one_spool_model()
+    h = 0.004
+    step = plant_step(model, h)
+    at_rest = model.state_vector(spool=[1e-4], pressure=[0.0])
+    x, _ = step(at_rest, [(1e-4 + 4e-5) / 1e-3])        # pulls 0.04 mm < f_hs: it sticks
+    assert abs(x[0] - 1e-4) < 1e-9 and abs(x[1]) < 1e-9
+    # moving fast against the command: it stops and reverses within the sample; the plant
+    # agrees with the simulation's integration of the same sample
+    moving = model.state_vector(spool=[1e-4], spool_velocity=[0.2], pressure=[0.0])
+    x, books = step(moving, [-0.2])
+    grid = np.array([0.0, h])
+    ref, _, q = integrate(model, moving, grid, np.array([[-0.2, -0.2], [0.0, 0.0]]))
+    np.testing.assert_allclose(x / model.state_scale, ref[:, -1] / model.state_scale, atol=1e-6)
+    np.testing.assert_allclose(books, q[:, -1], rtol=1e-5, atol=1e-7)
+    assert x[0] < 1e-4                              # it went back

@@ -320,29 +320,41 @@ def _dynamic_spool_task(**ocp):
 def test_the_stand_ins_widen_only_where_the_valve_has_them():
     task = _dynamic_spool_task()
     v = task.problem.valve
-    assert v.widened(10.0) == {"hysteresis_velocity": 10.0 * v.hysteresis_velocity}
+    assert v.widened(10.0) == {"hysteresis_velocity": 10.0 * v.hysteresis_velocity,
+                               "stiction": 0.0}
     assert v.widened(1.0) == {}
     assert dataclasses.replace(v, hysteresis=0.0).widened(10.0) == {}
     assert dataclasses.replace(v, spool="ideal").widened(10.0) == {}
     wide = build_task(task.problem, dataclasses.replace(task.settings, widen=10.0))
     assert wide.model.spool.hysteresis_velocity == pytest.approx(10 * task.model.spool.hysteresis_velocity)
     assert task.model.spool.hysteresis_velocity == v.hysteresis_velocity
+    assert wide.model.spool.stiction == 0.0 and task.model.spool.stiction == 1.0
+    held = build_task(task.problem, dataclasses.replace(task.settings, stiction=0.9))
+    assert held.model.spool.stiction == 0.9
+    assert held.model.spool.hysteresis_velocity == v.hysteresis_velocity
+    assert task.problem.model().spool.stiction == 1.0          # (the replay's has the sign)
 
 
 def test_the_first_solve_continues_from_wider_stand_ins_to_the_problems_own():
     task = _dynamic_spool_task()
     sol = solve_verified(task)
     names = [a["attempt"] for a in sol.stats["strategy"]["attempts"]]
-    assert names[:2] == ["continuation: stand-ins x10", "first, from the continuation"]
+    # wide without stiction, then the problem's width with the stiction raised step by step
+    # until one verifies (the last step: the problem's own stand-in)
+    steps = ["continuation: stand-ins x10"] + [
+        f"continuation: stiction {x:g}" if x < 1 else "first, from the continuation"
+        for x in strategy.STICTION_STEPS]
+    first = [n for n in names if n.startswith(("continuation", "first"))]
+    assert first == steps[:len(first)] and len(first) >= 3, names
     assert not sol.stats["strategy"]["attempts"][0]["verified"]     # never replayed
-    # the returned optimum is the problem's own NLP's (and the replay's the problem's own model)
+    # the returned optimum is one of the problem's width (the replay's the problem's own model)
     assert sol.task.settings.widen == 1.0
     assert sol.task.model.spool.hysteresis_velocity == task.problem.valve.hysteresis_velocity
     assert sol.stats["return_status"] in SUCCESS
-    # the second step starts IPOPT near the widened optimum
+    # each step starts IPOPT near the last one's optimum
     log = []
     continued = strategy._continued(task, Solver(task), log, None)
-    assert continued.stats["start"] == "near" and [a["attempt"] for a in log] == names[:2]
+    assert continued.stats["start"] == "near" and [a["attempt"] for a in log] == first[:len(log)]
     off = solve_verified(_dynamic_spool_task(continuation=1))
     assert [a["attempt"] for a in off.stats["strategy"]["attempts"]] == ["first"]
     # both are optima of the same NLP: where both converge, neither is far worse
@@ -361,9 +373,10 @@ def test_an_unverified_continued_optimum_falls_back_to_the_plain_first_solve():
     task = _dynamic_spool_task()
     sol = solve_verified(task)
     names = [a["attempt"] for a in sol.stats["strategy"]["attempts"]]
-    assert names == ["continuation: stand-ins x10", "first, from the continuation",
-                     "without the continuation: first"]
-    continued, plain = sol.stats["strategy"]["attempts"][1], sol.stats["strategy"]["attempts"][2]
+    assert names == ["continuation: stand-ins x10"] + [
+        f"continuation: stiction {x:g}" for x in strategy.STICTION_STEPS[:-1]] + [
+        "first, from the continuation", "without the continuation: first"]
+    continued, plain = sol.stats["strategy"]["attempts"][-2], sol.stats["strategy"]["attempts"][-1]
     assert not continued["verified"] and not plain["verified"]
     assert sol.objective in (continued["objective"], plain["objective"])
 

@@ -29,7 +29,8 @@ from ..physics.bundle import BundleModel
 from ..physics.energy import ENERGY_KEYS
 from ..problem import Problem, as_problem, from_dict
 from ..reference import Reference, parse_reference, peak
-from ..simulate import bundle_integrator, run_robust
+from ..hysteresis import exact_commands, has_hysteresis, without_hysteresis
+from ..simulate import bundle_integrator, integrate, run_robust
 from ..sizing import Sizing, sizing
 from ..solve import SUCCESS, TRACKING_WARNING, Solver, shaped
 from ..statics import check_reach, flow_warnings, hold, rest_state
@@ -107,19 +108,34 @@ def parse_mpc(problem: Problem) -> MPCSettings:
 def plant_step(model: BundleModel, h: float, *, rtol: float = 1e-7, atol: float = 1e-9):
     """The plant over one sample with the control held (CVODES for an ODE, IDAS for the
     chamber-fed valve's DAE, from algebraic variables consistent with x0 and u):
-    ``step(x0, u) -> (x(h) [SI], the energy books over the sample [J])``."""
-    u = ca.SX.sym("u", len(model.controls))
+    ``step(x0, u) -> (x(h) [SI], the energy books over the sample [J])``. A dynamic spool's
+    hysteresis is the exact sign (:mod:`~orv_ocp.hysteresis`): the model without it under the
+    equivalent command, and where the spool sticks or reverses within the sample, the sample
+    integrated in those pieces (:func:`~orv_ocp.simulate.integrate`)."""
+    exact = has_hysteresis(model)
+    plant = without_hysteresis(model) if exact else model
+    nu = len(model.controls)
+    u = ca.SX.sym("u", nu)
     built = {}
 
     def make(order):
         if order not in built:
-            built[order] = bundle_integrator(model, "plant", h, lambda x, t: u, u, rtol=rtol,
+            built[order] = bundle_integrator(plant, "plant", h, lambda x, t: u, u, rtol=rtol,
                                              atol=atol, max_order=order)
         return built[order]
 
     def step(x0, u0):
-        u0 = np.asarray(u0, float).ravel()
-        out = run_robust(model, make, np.asarray(x0, float).ravel(), u0[:, None], u0)
+        x0, u0 = np.asarray(x0, float).ravel(), np.asarray(u0, float).ravel()
+        if exact:
+            grid = np.array([0.0, h])
+            fine, equivalent, _ = exact_commands(model, x0, grid, np.vstack(
+                [np.repeat(u0[:, None], 2, axis=1), np.zeros((nu, 2))]))
+            if len(fine) > 2:           # it sticks or reverses within the sample
+                x, _, q = integrate(model, x0, grid, np.vstack(
+                    [np.repeat(u0[:, None], 2, axis=1), np.zeros((nu, 2))]), rtol=rtol, atol=atol)
+                return x[:, -1], q[:, -1]
+            u0 = equivalent[:nu, 1]
+        out = run_robust(plant, make, x0, u0[:, None], u0)
         return out["x"][:, -1], out["q"][:, -1]
 
     return step

@@ -245,7 +245,7 @@ class BundleModel:
             out["supply_port_width"] = (self.valve.feed.supply_port_width, "m")
         units = {"braid_angle": "rad", "radius": "m", "length": "m", "dead_volume": "m^3",
                  "max_rate": "m/s", "natural_frequency": "Hz", "damping": "1", "gain": "m",
-                 "hysteresis": "m", "hysteresis_velocity": "m/s", "contraction": "m",
+                 "hysteresis": "m", "hysteresis_velocity": "m/s", "stiction": "1", "contraction": "m",
                  "mass": "kg", "stiffness": "N/m", "preload": "N"}
         for k, fam in enumerate(self.fams):
             for key in ("braid_angle", "radius", "length", "dead_volume"):

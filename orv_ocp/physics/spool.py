@@ -8,6 +8,13 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .valves import smooth_ramp
+
+
+#: The NLP's friction stand-in (:meth:`DynamicSpool.friction`) is exactly the pull within
+#: 1 - STAND_IN_ROUNDING / 2 of the band and exactly +-f_hs beyond 1 + STAND_IN_ROUNDING / 2.
+STAND_IN_ROUNDING = 0.1
+
 
 @dataclass(frozen=True)
 class IdealSpool:
@@ -67,11 +74,12 @@ class DynamicSpool:
     ``s''/w_v^2 + 2 D_v s'/w_v + s + f_hs sign(s') = K_v u``.
 
     ``natural_frequency`` f [Hz] (w_v = 2 pi f), ``damping`` D_v [-], ``gain`` K_v [m per unit
-    command], ``hysteresis`` f_hs [m], and ``hysteresis_velocity`` [m/s]: the width of the
-    smooth ``tanh(s' / v_h)`` that stands in for sign(s'). States ``s`` [m] and ``s'`` [m/s];
-    control ``u`` [-], nominally in [-1, 1]. ``max_rate`` [m/s] (None: unbounded): the fastest
-    the spool can move (a real valve's pilot stage saturates there; this linear model does not,
-    so an OCP bounds the velocity state instead).
+    command], ``hysteresis`` f_hs [m], and ``hysteresis_velocity`` v_h [m/s] and ``stiction``
+    [-] (1; 0 drops it): the width and the stiction of the smooth friction an NLP has for
+    f_hs sign(s') (:meth:`friction`). States ``s`` [m] and ``s'`` [m/s]; control ``u`` [-],
+    nominally in [-1, 1]. ``max_rate`` [m/s] (None: unbounded): the fastest the spool can move
+    (a real valve's pilot stage saturates there; this linear model does not, so an OCP bounds
+    the velocity state instead).
     """
 
     natural_frequency: float
@@ -80,6 +88,7 @@ class DynamicSpool:
     hysteresis: float = 0.0
     hysteresis_velocity: float = 1e-3
     max_rate: float | None = None
+    stiction: float = 1.0
 
     states_per_spool = ("spool", "spool_velocity")
     control_name = "command"
@@ -128,9 +137,28 @@ class DynamicSpool:
         """d/dt of (s, s') for one spool."""
         s, v = state
         w = self.omega
-        friction = self.hysteresis * ca.tanh(v / self.hysteresis_velocity)
-        accel = w * w * (self.gain * control - s - friction) - 2.0 * self.damping * w * v
+        accel = w * w * (self.gain * control - s - self.friction(s, v, control)) \
+            - 2.0 * self.damping * w * v
         return [v, accel]
+
+    def friction(self, s, v, control):
+        """The smooth stand-in of the friction f_hs sign(s') [m] an NLP needs (the replay has
+        the sign itself, :mod:`~orv_ocp.hysteresis`): ``f_hs sat((K_v u - s) / f_hs + s' / v_h)``,
+        ``v_h`` = ``hysteresis_velocity``, ``sat`` the clamp to [-1, 1] with its corners rounded
+        over ``STAND_IN_ROUNDING``. Sliding faster than about v_h it is +-f_hs, Coulomb's; at
+        rest it cancels the command's pull K_v u - s while that lies within the band, so the
+        spool sticks and stays put, as with the sign (a Karnopp-type stick-slip law). A stand-in
+        without memory, ``f_hs tanh(s' / v_h)``, has no friction at rest: its spool creeps on to
+        K_v u where the sign holds it up to f_hs short (0.01 to 0.1 f_hs off under random
+        commands at v_h = 1 mm/s, against below 1e-3 for this one: tests/test_hysteresis.py).
+        With ``stiction`` 0, ``f_hs sat(s' / v_h)``: no stiction, as the tanh."""
+        if self.hysteresis == 0.0:
+            return 0.0 * v
+        x = (self.stiction * (self.gain * control - s) / self.hysteresis
+             + v / self.hysteresis_velocity)
+        r = STAND_IN_ROUNDING
+        return self.hysteresis * (x - smooth_ramp(x - 1.0 + r / 2, r)
+                                  + smooth_ramp(-x - 1.0 + r / 2, r))
 
     def motion(self, s0: float, v0: float, t, alpha: float, beta: float):
         """The exact solution of :meth:`rates`' equation with the friction a given constant
