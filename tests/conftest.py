@@ -15,6 +15,7 @@ os.environ.setdefault("ORV_OCP_CACHE", tempfile.mkdtemp(prefix="orv-ocp-cache-")
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"
+DATA = ROOT / "tests" / "data"
 
 
 def table(system="orv", units=2, *, load=None, simulate=None, valve=None, **top):

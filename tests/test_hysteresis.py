@@ -135,3 +135,64 @@ def test_the_mpc_plant_sticks_and_reverses_as_a_simulation_does():
     np.testing.assert_allclose(x / model.state_scale, ref[:, -1] / model.state_scale, atol=1e-6)
     np.testing.assert_allclose(books, q[:, -1], rtol=1e-5, atol=1e-7)
     assert x[0] < 1e-4                              # it went back
+
+
+def test_the_sticking_stand_in_is_far_closer_to_the_sign_than_tanh():
+    # the NLP's friction, f_hs sat((K u - s)/f_hs + s'/v_h), against the tanh at the same
+    # 1 mm/s: 2e-4 to 2e-3 f_hs off the event-located sign where the tanh is 0.01 to 0.1 off
+    rng = np.random.default_rng(0)
+    for damping, ramp in [(0.3, False), (1.0, True)]:
+        spool = DynamicSpool(200.0, damping, 1e-3, F_HS, 1e-3)
+        grid = np.linspace(0.0, 0.1, 21)
+        c0, c1 = _commands(rng, 20, grid, ramp)
+        times, e0, e1 = hysteresis._schedule(spool, 0.0, 0.0, grid, c0, c1, 1e-12)
+        fine = np.unique(np.r_[grid, times])
+        k = np.clip(np.searchsorted(times, 0.5 * (fine[:-1] + fine[1:])), 1, len(times) - 1)
+        exact = _cvodes_spool(DynamicSpool(200.0, damping, 1e-3, 0.0), fine,
+                              np.r_[e0[k][0], e0[k]], np.r_[e1[k][0], e1[k]])
+        exact = exact[0, np.searchsorted(fine, grid)]
+        tanh = np.max(np.abs(_cvodes_spool(spool, grid, c0, c1, 1e-3)[0] - exact)) / F_HS
+        stand_in = np.max(np.abs(_stand_in_spool(spool, grid, c0, c1) - exact)) / F_HS
+        assert stand_in < 3e-3 and tanh > 20 * stand_in, (tanh, stand_in)
+
+
+def _stand_in_spool(spool, grid, c0, c1):
+    """The spool position under the NLP's friction stand-in (DynamicSpool.rates), by CVODES
+    restarted at every grid point."""
+    zs, zv, p, t = ca.SX.sym("s"), ca.SX.sym("v"), ca.SX.sym("p", 2), ca.SX.sym("t")
+    w, scale = spool.omega, 1e-3
+    ds, dv = spool.rates([zs * scale, zv * scale * w], p[0] + p[1] * t)
+    dae = {"x": ca.vertcat(zs, zv), "p": p, "t": t,
+           "ode": ca.vertcat(ds / scale, dv / (scale * w))}
+    x, out = np.zeros(2), [0.0]
+    for k in range(1, len(grid)):
+        F = ca.integrator("F", "cvodes", dae, grid[k - 1], grid[k],
+                          {"abstol": 1e-10, "reltol": 1e-10, "max_num_steps": 10**7})
+        x = np.array(F(x0=x, p=[c0[k], c1[k]])["xf"]).ravel()
+        out.append(x[0] * scale)
+    return np.array(out)
+
+
+def test_an_optimum_of_a_creeping_stand_in_is_said_and_the_strategy_finds_one_that_holds():
+    # battery case 003 (a 1-unit ORV, min-energy, 200 Hz spool with 0.06 mm hysteresis): the
+    # NLP with the stand-in's stiction dropped (its spool creeps where the sign holds it)
+    # holds on its own model but not on the sign, and says so; the strategy's continuation
+    # (the stiction raised in steps) ends at an optimum that holds on the sign
+    import dataclasses
+
+    from orv_ocp.solve import Solver
+    from orv_ocp.tasks import build_task, parse_settings
+
+    from conftest import DATA
+
+    problem = orv_ocp.load(DATA / "dynamic_spool_min_energy.toml")
+    creeping = build_task(problem, dataclasses.replace(parse_settings(problem), stiction=0.0))
+    sol = Solver(creeping, compiler=False).solve()
+    assert sol.stats["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    v = sol.verification
+    assert not sol.success and v["max_deviation"] > 0.2
+    assert v["stand_in"]["passed"] and v["stand_in"]["max_deviation"] < 0.05
+    assert "an optimum of the stand-in, not of the spool's friction sign" in sol.status
+    held = orv_ocp.solve(problem)
+    assert held.success, held.status
+    assert held.verification["max_deviation"] < 0.05 and "stand_in" not in held.verification
