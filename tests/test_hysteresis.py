@@ -196,3 +196,23 @@ def test_an_optimum_of_a_creeping_stand_in_is_said_and_the_strategy_finds_one_th
     held = orv_ocp.solve(problem)
     assert held.success, held.status
     assert held.verification["max_deviation"] < 0.05 and "stand_in" not in held.verification
+
+
+def test_an_mpc_on_a_dynamic_spool_linearises_the_friction_without_stiction():
+    # orv_mpc with a 200 Hz spool, 0.06 mm hysteresis, 0.5 s: the plant has the sign; the
+    # controller's model drops the stand-in's stiction (linearised where the spool sticks, a
+    # sticking stand-in answers no command: 58 N rms of a 200 N peak, against 9.4 N without)
+    import copy
+
+    from conftest import PROBLEMS
+    from orv_ocp.mpc.controller import MPC, run_closed_loop
+
+    base = orv_ocp.load(PROBLEMS / "orv_mpc.toml")
+    raw = copy.deepcopy(base.raw)
+    raw["valve"]["spool"] = "dynamic"
+    raw["mpc"]["duration"] = "0.5 s"
+    problem = orv_ocp.from_dict(raw, source=base.source)
+    assert MPC(problem).model.spool.stiction == 0.0
+    run = run_closed_loop(problem)
+    assert run.model.spool.stiction == 1.0 and hysteresis.has_hysteresis(run.model)
+    assert run.tracking_rmse < 0.08 * np.max(np.abs(run.force_ref)), run.tracking_rmse

@@ -29,7 +29,7 @@ from ..physics.bundle import BundleModel
 from ..physics.energy import ENERGY_KEYS
 from ..problem import Problem, as_problem, from_dict
 from ..reference import Reference, parse_reference, peak
-from ..hysteresis import exact_commands, has_hysteresis, without_hysteresis
+from ..hysteresis import exact_commands, has_hysteresis, without_hysteresis, without_stiction
 from ..simulate import bundle_integrator, integrate, run_robust
 from ..sizing import Sizing, sizing
 from ..solve import SUCCESS, TRACKING_WARNING, Solver, shaped
@@ -215,7 +215,9 @@ class MPC:
         self.solver = solver or s.solver
         if self.solver not in SOLVERS:
             raise ProblemError(f"solver must be one of 'rti', 'ipopt' (got {self.solver!r})")
-        self.model = problem.model()
+        # (a dynamic spool's friction stand-in without its stiction: linearised where a spool
+        # sticks, the sticking one answers no command at all, and the step would never move it)
+        self.model = without_stiction(problem.model())
         check_reach(self.model, s.reference, s.duration, section="mpc")
         N, h = s.rti.horizon, s.rti.sample_time
         self.horizon_times = h * np.arange(1, N + 1)
@@ -238,7 +240,8 @@ class MPC:
             if not problem.smoothing_free:      # the NLP's own smoothing for a sharp valve
                 ocp.update(crossflow_gate=problem.valve.crossflow_gate,
                            crossflow_width=problem.valve.crossflow_width, opening_smoothing=0.0)
-            task = build_task(problem, parse_settings(problem, ocp))
+            task = build_task(problem, dataclasses.replace(parse_settings(problem, ocp),
+                                                           stiction=0.0))   # (as the RTI's)
             task = dataclasses.replace(task, ocp=dataclasses.replace(
                 task.ocp, lagrange=_guided(task, s.rti.guidance_weight, N * h, s.rti.one_sided)))
             # (a step's iteration cap, unless the file's [ocp.solver] sets its own)
