@@ -71,29 +71,33 @@ def _variant(model: BundleModel, **spool) -> BundleModel:
     return built[key]
 
 
-def exact_commands(model: BundleModel, x0: np.ndarray, grid: np.ndarray, coeffs: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def exact_commands(model: BundleModel, x0: np.ndarray, grid: np.ndarray, coeffs: np.ndarray,
+                   samples: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The equivalent commands of the model's spools with the exact sign (module docstring).
     ``x0``: the initial state [SI]; ``coeffs`` (2 nu, N): column k holds (c0, c1) of
-    u = c0 + c1 t on (grid[k-1], grid[k]] (:func:`~orv_ocp.simulate.integrate`'s form).
-    Returns the refined grid (every point of ``grid`` and every event), the equivalent commands'
-    coefficients on it (same form), and where ``grid``'s points are in the refined one."""
+    u = c0 + c1 t on (grid[k-1], grid[k]] (:func:`~orv_ocp.simulate.integrate`'s form);
+    ``samples``: more times [s] to have on the refined grid (a replay's, within ``grid``).
+    Returns the refined grid (every point of ``grid`` and of ``samples``, and every event), the
+    equivalent commands' coefficients on it (same form), and where ``samples``' points (default
+    ``grid``'s) are in the refined one."""
     grid = np.asarray(grid, float)
+    samples = grid if samples is None else np.asarray(samples, float)
     nu = len(model.controls)
     per = len(model.spool.states_per_spool)
     span = max(grid[-1] - grid[0], 1e-300)
     schedules = [_schedule(model.spool, float(x0[j * per]), float(x0[j * per + 1]), grid,
                            coeffs[j], coeffs[nu + j], SNAP * span) for j in range(nu)]
-    fine = np.unique(np.concatenate([grid] + [t for t, _, _ in schedules]))
+    fine = np.unique(np.concatenate([grid, samples] + [t for t, _, _ in schedules]))
     # (an event within SNAP of a point before it is dropped: the integrator needs distinct times)
-    fine = fine[np.r_[True, np.diff(fine) > SNAP * span] | np.isin(fine, grid)]
+    fine = fine[np.r_[True, np.diff(fine) > SNAP * span] | np.isin(fine, grid)
+                | np.isin(fine, samples)]
     mids = 0.5 * (fine[:-1] + fine[1:])
     out = np.zeros((2 * nu, len(fine)))
     for j, (t, c0, c1) in enumerate(schedules):
         k = np.clip(np.searchsorted(t, mids), 1, len(t) - 1)
         out[j, 1:], out[nu + j, 1:] = c0[k], c1[k]
     out[:, 0] = out[:, 1] if len(fine) > 1 else 0.0
-    return fine, out, np.searchsorted(fine, grid)
+    return fine, out, np.searchsorted(fine, samples)
 
 
 def _schedule(spool, s: float, v: float, grid: np.ndarray, c0: np.ndarray, c1: np.ndarray,
