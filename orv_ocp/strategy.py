@@ -1,9 +1,10 @@
 """The solve strategy: what orv-ocp does when a first solve is not a verified optimum.
 
 A solution counts only when it holds on the problem's own model (MODEL.md 6). Where the valve
-has a numerical stand-in (a dynamic spool's hysteresis ``tanh``), the first solve is a
-continuation: the NLP with the stand-in ``[ocp] continuation`` times wider, then the problem's
-own from that optimum (:func:`_continued`); a force-tracking task whose continued optimum stays
+has a numerical stand-in (a dynamic spool's friction), the first solve is a
+continuation: the NLP with the stand-in ``[ocp] continuation`` times wider and without its
+stiction, then at the problem's width with the stiction raised step by step, each from the
+last optimum (:func:`_continued`); a force-tracking task whose continued optimum stays
 unverified runs the plain strategy too, and the better result is returned. Then three things go
 wrong on problems nobody tuned, and each has its remedy here:
 
@@ -105,7 +106,8 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
         log.append(_entry("first", sol))
     candidates = [sol]
     if sol.stats["return_status"] not in SUCCESS and warm_start is None and guess is None:
-        infeasible = sol.stats["return_status"] == "Infeasible_Problem_Detected"
+        # (the continuation's steps count: an NLP they call infeasible is this one widened)
+        infeasible = any(a["status"] == "Infeasible_Problem_Detected" for a in log)
         for name, other, rebuild, after_infeasible in _restarts(task):
             if after_infeasible and not infeasible:
                 continue
@@ -219,30 +221,47 @@ def _locally_infeasible(sol: Solution, log: list) -> str:
 def _continued(task: Task, solver: Solver, log: list, options) -> Solution | None:
     """The first solve by continuation, where the task asks for it (``[ocp] continuation`` >
     1) and the valve has a numerical stand-in to widen (:meth:`~orv_ocp.problem.ValveSpec.
-    widened`): the NLP with the stand-ins ``continuation`` times wider from the feedforward,
-    then the problem's own NLP near that optimum. None (the first solve is then the plain one,
-    from the feedforward) where it does not apply, or where either step does not converge."""
+    widened`): the NLP with the stand-ins ``continuation`` times wider and without the friction
+    stand-in's stiction, from the feedforward; then at the problem's width with the stiction
+    raised in ``STICTION_STEPS``, each started near the last converged optimum (the first from
+    the feedforward where the wide NLP failed), until one verifies or one fails to converge;
+    the best of them (:func:`_rank`). None (the first solve is then the plain one, from the
+    feedforward) where it does not apply, or where no step converges."""
     factor = task.settings.continuation
     if task.settings.widen != 1.0 or not task.problem.valve.widened(factor):
         return None
-    wide_task = build_task(task.problem, dataclasses.replace(task.settings, widen=factor))
-    # uncompiled: as fast as compiled on these first solves (its functions are a small share of
-    # the time), without the compile (0.1 to 0.35 s for each of 7 battery cases)
-    wide = Solver(wide_task, options=options, compiler=False).solve(verify=False)
-    # (not replayed: it is no optimum of the problem's own model, and never returned)
-    log.append({**_entry(f"continuation: stand-ins x{factor:g}", wide), "verified": False})
-    if wide.stats["return_status"] not in SUCCESS:
-        return None
-    latest, best = wide, None
+    settings, label = task.settings, ""
+
+    def wide_solve():
+        wide_task = build_task(task.problem, dataclasses.replace(settings, widen=factor))
+        # uncompiled: as fast as compiled on these first solves (its functions are a small
+        # share of the time), without the compile (0.1 to 0.35 s for each of 7 battery cases)
+        wide = Solver(wide_task, options=options, compiler=False).solve(verify=False)
+        # (not replayed: it is no optimum of the problem's own model, and never returned)
+        log.append({**_entry(f"continuation: stand-ins x{factor:g}{label}", wide),
+                    "verified": False})
+        return wide
+
+    wide = wide_solve()
+    wider = _widened(settings, task.model)
+    if wide.stats["return_status"] == "Infeasible_Problem_Detected" and wider:
+        # as a failed first solve is restarted: the pressures beyond tank and supply (battery
+        # case 009, a 5-unit ORV on a spring: infeasible within the default bounds)
+        settings, label = wider[0], f", {wider[1]}"
+        wide = wide_solve()
+    # (where the wide NLP fails, the steps start from the feedforward: a start whose spools
+    # stick, at stiction 1, is flat)
+    latest = wide if wide.stats["return_status"] in SUCCESS else None
+    best = None
     for stiction in STICTION_STEPS:
-        if stiction == 1.0:
-            step = solver.solve(guess=latest.primal, near=True)
-            name = "first, from the continuation"
+        start = {} if latest is None else {"guess": latest.primal, "near": True}
+        name = ("first, from the continuation" if stiction == 1.0
+                else f"continuation: stiction {stiction:g}") + label
+        if stiction == 1.0 and settings is task.settings:
+            step = solver.solve(**start)
         else:
-            settings = dataclasses.replace(task.settings, stiction=stiction)
-            step = Solver(build_task(task.problem, settings), options=options,
-                          compiler=False).solve(guess=latest.primal, near=True)
-            name = f"continuation: stiction {stiction:g}"
+            step = Solver(build_task(task.problem, dataclasses.replace(settings, stiction=stiction)),
+                          options=options, compiler=stiction == 1.0).solve(**start)
         log.append(_entry(name, step))
         if step.stats["return_status"] not in SUCCESS:
             break

@@ -376,9 +376,10 @@ def test_an_unverified_continued_optimum_falls_back_to_the_plain_first_solve():
     assert names == ["continuation: stand-ins x10"] + [
         f"continuation: stiction {x:g}" for x in strategy.STICTION_STEPS[:-1]] + [
         "first, from the continuation", "without the continuation: first"]
-    continued, plain = sol.stats["strategy"]["attempts"][-2], sol.stats["strategy"]["attempts"][-1]
-    assert not continued["verified"] and not plain["verified"]
-    assert sol.objective in (continued["objective"], plain["objective"])
+    attempts = sol.stats["strategy"]["attempts"]
+    assert not any(a["verified"] for a in attempts)
+    # the best of the continuation's steps (by the replay) or the plain path's
+    assert sol.objective in [a["objective"] for a in attempts[1:]]
 
 
 def test_an_nlp_ipopt_calls_infeasible_is_reported_failed_with_where_it_stopped():
@@ -435,3 +436,19 @@ def test_a_first_solve_above_a_known_verified_optimum_is_not_refined():
     names = [a["attempt"] for a in full.stats["strategy"]["attempts"]]
     assert names[0] == "first" and names[1].startswith("refinement") and full.success
     assert full.objective > stopped.objective
+
+
+@pytest.mark.slow
+def test_a_continuation_infeasible_within_the_default_pressures_is_widened_as_a_restart():
+    # battery case 009: the wide NLP is infeasible within the default pressure bounds (a closed
+    # unit the spring compresses rises above supply); the continuation runs again with them
+    # widened, and its steps from there verify (it ran to IPOPT's iteration limit from the
+    # feedforward, and failed, before: 108 s)
+    from conftest import DATA
+
+    sol = orv_ocp.solve(orv_ocp.load(DATA / "dynamic_spool_orv5_spring.toml"))
+    names = [a["attempt"] for a in sol.stats["strategy"]["attempts"]]
+    assert names[0] == "continuation: stand-ins x10"
+    assert names[1].startswith("continuation: stand-ins x10, pressures from")
+    assert sol.success, sol.status
+    assert any(w.startswith("the NLP was infeasible with the unit pressures bounded") for w in sol.warnings)
