@@ -468,11 +468,11 @@ def test_a_pressure_sitting_at_a_default_bound_is_said_so():
            "load": {"kind": "mass-spring", "mass": "1 kg", "stiffness": "50000 N/m", "damping": "2000 N s/m"},
            "ocp": {"objective": "force-tracking", "horizon": "1 s", "intervals": 50,
                    "reference": {"kind": "sine", "mean": "150 N", "amplitude": "100 N", "frequency": "1 Hz"}}}
-    sol = Solver(build_task(orv_ocp.from_dict(raw))).solve()
+    sol = orv_ocp.solve(orv_ocp.from_dict(raw))     # (the whole strategy: a verified optimum)
     p1 = sol.states[sol.task.model.index("pressure_1")]
-    assert np.mean(np.abs(p1 - 1.02 * 0.6e6) < 60.0) > 0.02
+    assert sol.success and np.mean(np.abs(p1 - 1.02 * 0.6e6) < 60.0) > 0.02
     assert any(w.startswith("unit 1's pressure sits at the default [ocp] pressure_max (612 kPa gauge")
                for w in sol.warnings)
     raw["ocp"]["pressure_max"] = "0.9 MPa"          # stated: no such line
-    stated = Solver(build_task(orv_ocp.from_dict(raw))).solve()
+    stated = orv_ocp.solve(orv_ocp.from_dict(raw))
     assert not any("sits at the default [ocp] pressure_max" in w for w in stated.warnings)
