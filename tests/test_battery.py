@@ -69,11 +69,13 @@ def test_an_infeasible_first_solve_under_the_default_pressure_bound_is_restarted
     sol = orv_ocp.solve(orv_ocp.from_dict(battery.problem_table(9, d)))
     attempts = sol.stats["strategy"]["attempts"]
     names = [a["attempt"] for a in attempts]
-    # (its dynamic spool's hysteresis: the continuation's widened NLP is infeasible too, so
-    # the plain first solve runs, and then the restart)
+    # (its dynamic spool's friction: the continuation's wide NLP is infeasible too, and is
+    # solved again with the pressures widened, as a failed first solve is restarted; from the
+    # feedforward, the plain first solve ran to IPOPT's iteration limit, and the case failed)
     assert names[0] == "continuation: stand-ins x10"
     assert attempts[0]["status"].startswith("Infeasible_Problem_Detected")
-    assert names[1] == "first" and names[2].startswith("restart: pressures from")
+    assert names[1].startswith("continuation: stand-ins x10, pressures from")
+    assert "first" not in names
     assert sol.success
     m = sol.task.model
     rows = [i for i, v in enumerate(m.states) if v.dimension == "pressure"]

@@ -132,12 +132,13 @@ def test_the_interpolated_guess_keeps_the_coarse_controls(mvs_first):
 
 
 @pytest.mark.slow
-def test_a_refinement_started_near_the_coarse_optimum_verifies_where_a_cold_start_does_not():
+def test_a_refinement_started_near_the_coarse_optimum_verifies_faster_than_a_cold_start():
     # battery case 005 (seed 1: a 3-unit MVS with dynamic spools on a 38 L/min valve, steps):
     # its first solve converges but the replay deviates; from the coarse optimum interpolated
     # onto the refined grid, IPOPT's adaptive barrier (mu from 0.1) took 500 iterations to an
-    # unverified optimum when measured, the near start (NEAR_OPTIONS, mu from 1e-5) 146 to a
-    # verified one
+    # unverified optimum when measured with the tanh stand-in, and 551 to a verified one with
+    # the sticking stand-in; the near start (NEAR_OPTIONS, mu from 1e-5) 146 and 153 to
+    # verified ones
     _, _, table = battery.generate(6, seed=1)[5]
     task = build_task(orv_ocp.from_dict(table))
     first = Solver(task).solve()
@@ -149,8 +150,8 @@ def test_a_refinement_started_near_the_coarse_optimum_verifies_where_a_cold_star
     for near in (False, True):
         solver = Solver(build_task(task.problem, finer))
         runs[near] = solver.solve(guess=interpolated_guess(first, solver), near=near)
-    assert runs[True].success and not runs[False].success
-    assert runs[True].stats["iterations"] < runs[False].stats["iterations"]
+    assert runs[True].success
+    assert 2 * runs[True].stats["iterations"] < runs[False].stats["iterations"]
     assert runs[True].stats["start"] == "near" and runs[False].stats["start"] == "cold"
     assert runs[True].stats["options"]["mu_strategy"] == "monotone"
     assert runs[False].stats["options"]["mu_strategy"] == "adaptive"     # the default untouched
@@ -436,19 +437,3 @@ def test_a_first_solve_above_a_known_verified_optimum_is_not_refined():
     names = [a["attempt"] for a in full.stats["strategy"]["attempts"]]
     assert names[0] == "first" and names[1].startswith("refinement") and full.success
     assert full.objective > stopped.objective
-
-
-@pytest.mark.slow
-def test_a_continuation_infeasible_within_the_default_pressures_is_widened_as_a_restart():
-    # battery case 009: the wide NLP is infeasible within the default pressure bounds (a closed
-    # unit the spring compresses rises above supply); the continuation runs again with them
-    # widened, and its steps from there verify (it ran to IPOPT's iteration limit from the
-    # feedforward, and failed, before: 108 s)
-    from conftest import DATA
-
-    sol = orv_ocp.solve(orv_ocp.load(DATA / "dynamic_spool_orv5_spring.toml"))
-    names = [a["attempt"] for a in sol.stats["strategy"]["attempts"]]
-    assert names[0] == "continuation: stand-ins x10"
-    assert names[1].startswith("continuation: stand-ins x10, pressures from")
-    assert sol.success, sol.status
-    assert any(w.startswith("the NLP was infeasible with the unit pressures bounded") for w in sol.warnings)
