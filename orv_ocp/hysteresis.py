@@ -4,7 +4,7 @@ by event location (MODEL.md 6), for simulations and replays.
 Seed eq. 5, ``s''/w_v^2 + 2 D_v s'/w_v + s + f = K_v u``, has the friction ``f = f_hs sign(s')``
 while the spool slides. Where its velocity vanishes the spool sticks, if the command's pull
 ``K_v u - s`` lies within +-f_hs (the friction then holds it: ``f = K_v u - s``), or slides back.
-An NLP needs a smooth stand-in (``tanh(s' / hysteresis_velocity)``, which never sticks); a
+An NLP needs a smooth stand-in (:meth:`~orv_ocp.physics.spool.DynamicSpool.friction`); a
 replay on the problem's own model needs the sign. The spool's equation holds no pressure or
 load, so under a piecewise-affine command each spool's motion is known in closed form
 (:meth:`~orv_ocp.physics.spool.DynamicSpool.motion`) between the instants its velocity

@@ -115,6 +115,12 @@ class ValveSpec:
             return self.sonic_conductance / self.port_width
         return flow_coefficient(self.rated_flow, self.rated_pressure_drop, self.port_width)
 
+    @property
+    def friction_stand_in(self) -> bool:
+        """Whether an NLP of this valve has a friction stand-in (a dynamic spool with
+        hysteresis: :meth:`~orv_ocp.physics.spool.DynamicSpool.friction`)."""
+        return self.spool == "dynamic" and self.hysteresis > 0.0
+
     def widened(self, factor: float) -> dict[str, float]:
         """Overrides that make the valve's numerical stand-ins ``factor`` times wider: the
         smooth friction that stands in for the dynamic spool's hysteresis ``f_hs sign(s')``
@@ -124,7 +130,7 @@ class ValveSpec:
         where the spools stick would find every direction flat). Empty where the valve has
         none (no hysteresis, an ideal spool), or for ``factor`` 1. The solve strategy's first
         solve may use them (``[ocp] continuation``); the replay never does."""
-        if factor == 1.0 or self.spool != "dynamic" or self.hysteresis == 0.0:
+        if factor == 1.0 or not self.friction_stand_in:
             return {}
         return {"hysteresis_velocity": factor * self.hysteresis_velocity, "stiction": 0.0}
 
@@ -408,7 +414,8 @@ def _fluid(fluid: Section) -> tuple[float | None, Air | None]:
 
 
 SEED_ONLY = ("crossflow", "crossflow_gate", "crossflow_width")
-VALVE_KEYS = ("preset", *(f.name for f in fields(ValveSpec)))
+#: (``stiction`` is the solve strategy's, no file key: :meth:`ValveSpec.widened`)
+VALVE_KEYS = ("preset", *(f.name for f in fields(ValveSpec) if f.name != "stiction"))
 LOAD_KEYS = tuple(f.name for f in fields(LoadSpec))
 FAM_KEYS = ("preset", *(f.name for f in fields(TonduLopezFAM)))
 

@@ -162,7 +162,7 @@ def integrate(model: BundleModel, x0: np.ndarray, grid: np.ndarray, coeffs: np.n
     the compression book's control chose, and runs without it). A dynamic spool's hysteresis
     is the exact sign (:mod:`~orv_ocp.hysteresis`): the model without it, under the equivalent
     commands on the grid refined by the spool's stick and reversal events (``exact_hysteresis``
-    False: the model's own ``tanh`` stand-in, as an NLP has it)."""
+    False: the model's own smooth stand-in, as an NLP has it)."""
     grid = np.asarray(grid, float)
     if exact_hysteresis and has_hysteresis(model):
         fine, equivalent, keep = exact_commands(model, x0, grid, coeffs)

@@ -528,8 +528,8 @@ class Solver:
                               f"of the peak (limit {FORCE_RMS_LIMIT:g})")
             if ok and not v["passed"] and v.get("stand_in", {}).get("passed"):
                 h = v["stand_in"]
-                sol.status += (f"; on the NLP's hysteresis stand-in, tanh(s'/v_h) with v_h = "
-                               f"{h['hysteresis_velocity'] * 1e3:.3g} mm/s, it deviates by "
+                sol.status += (f"; on the NLP's friction stand-in (width v_h = "
+                               f"{h['hysteresis_velocity'] * 1e3:.3g} mm/s), it deviates by "
                                f"{h['max_deviation']:.3g} (force rms {h['force_rms']:.3g}): an "
                                f"optimum of the stand-in, not of the spool's friction sign")
         return sol
@@ -621,8 +621,8 @@ def verify_by_replay(sol: Solution, x0: np.ndarray, band: bool = True) -> dict:
 
 
 def _on_the_stand_in(sol: Solution, x0: np.ndarray, peak: float) -> dict:
-    """A dynamic spool's failed replay replayed again on the NLP's own model, the hysteresis's
-    ``tanh(s' / v_h)`` stand-in in place of the sign (at the samples): where that passes, the
+    """A dynamic spool's failed replay replayed again on the NLP's own model, its friction
+    stand-in in place of the sign (at the samples): where that passes, the
     optimum is one of the stand-in (a spool the NLP lets creep where the friction holds it, or
     slide where it sticks), not of a grid too coarse. ``hysteresis_velocity`` [m/s] the NLP's
     v_h, ``max_deviation``, ``force_rms`` and ``passed`` as for the replay."""

@@ -47,9 +47,10 @@ CONTINUATION_RANGE = (1.0, 1e4)
 #: wherever it can hold once rho exceeds the band's multipliers; the strategy raises it where a
 #: solution still misses the band.
 BAND_PENALTY = 1e4
-#: The solve strategy's first solve widens the valve's numerical stand-ins (the spool
-#: hysteresis's tanh) this many times, then solves the problem's own NLP near that optimum
-#: (benchmarks/README.md, "Continuation on the hysteresis smoothing").
+#: The solve strategy's first solve widens the valve's numerical stand-ins (the spool's friction
+#: stand-in, without its stiction) this many times, then raises the stiction at the problem's
+#: width from that optimum (benchmarks/README.md, "Continuation on the hysteresis smoothing",
+#: and session o).
 CONTINUATION = 10.0
 #: A slack above this (in force scales) means the band did not hold.
 BAND_SLACK_LIMIT = 1e-5
@@ -88,9 +89,9 @@ class OCPSettings:
     band_penalty: float = 0.0
     #: set by mesh refinement, not by a problem file: interval k keeps interval k-1's control
     control_hold: tuple[bool, ...] | None = None
-    #: the solve strategy's first solve: the valve's numerical stand-ins (the spool
-    #: hysteresis's tanh) this many times wider (:meth:`~orv_ocp.problem.ValveSpec.widened`),
-    #: then the problem's own from that optimum; 1 turns it off
+    #: the solve strategy's first solve: the valve's numerical stand-ins (the spool's friction
+    #: stand-in) this many times wider and without stiction (:meth:`~orv_ocp.problem.ValveSpec.
+    #: widened`), then the stiction raised from that optimum; 1 turns it off
     continuation: float = CONTINUATION
     #: set by the solve strategy, not by a problem file: this NLP's stand-ins are this many
     #: times wider than the problem's (1: the problem's own)
@@ -390,7 +391,7 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
         check_settings(settings, problem)
     s = settings or parse_settings(problem)
     overrides = problem.valve.widened(s.widen)
-    if s.stiction != 1.0 and problem.valve.widened(2.0):    # (a spool with a friction stand-in)
+    if s.stiction != 1.0 and problem.valve.friction_stand_in:
         overrides.setdefault("stiction", s.stiction)
     if not problem.smoothing_free:
         overrides.update(crossflow_gate=s.crossflow_gate, crossflow_width=s.crossflow_width,

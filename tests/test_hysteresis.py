@@ -216,3 +216,11 @@ def test_an_mpc_on_a_dynamic_spool_linearises_the_friction_without_stiction():
     run = run_closed_loop(problem)
     assert run.model.spool.stiction == 1.0 and hysteresis.has_hysteresis(run.model)
     assert run.tracking_rmse < 0.08 * np.max(np.abs(run.force_ref)), run.tracking_rmse
+
+
+def test_the_stand_ins_stiction_is_no_file_key():
+    from orv_ocp.errors import ProblemError
+
+    raw = table("mvs", 1, valve={"spool": "dynamic", "stiction": 0.5})
+    with pytest.raises(ProblemError, match=r"\[valve\] unknown key 'stiction'"):
+        orv_ocp.from_dict(raw)

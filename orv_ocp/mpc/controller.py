@@ -128,11 +128,10 @@ def plant_step(model: BundleModel, h: float, *, rtol: float = 1e-7, atol: float 
         x0, u0 = np.asarray(x0, float).ravel(), np.asarray(u0, float).ravel()
         if exact:
             grid = np.array([0.0, h])
-            fine, equivalent, _ = exact_commands(model, x0, grid, np.vstack(
-                [np.repeat(u0[:, None], 2, axis=1), np.zeros((nu, 2))]))
+            held = np.vstack([np.repeat(u0[:, None], 2, axis=1), np.zeros((nu, 2))])
+            fine, equivalent, _ = exact_commands(model, x0, grid, held)
             if len(fine) > 2:           # it sticks or reverses within the sample
-                x, _, q = integrate(model, x0, grid, np.vstack(
-                    [np.repeat(u0[:, None], 2, axis=1), np.zeros((nu, 2))]), rtol=rtol, atol=atol)
+                x, _, q = integrate(model, x0, grid, held, rtol=rtol, atol=atol)
                 return x[:, -1], q[:, -1]
             u0 = equivalent[:nu, 1]
         out = run_robust(plant, make, x0, u0[:, None], u0)
