@@ -128,10 +128,25 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
     beaten = (beat is not None and sol.stats["return_status"] in SUCCESS and not sol.success
               and sol.objective > beat)
     rounds = 0 if beaten else task.settings.refinements
+    other = None
     for free in (False, True):
         # first where the error is made, the pieces holding the coarse controls; where that
         # does not verify, where the replay deviates, the pieces free (each has its own
         # control), from the coarse optimum again
+        if free and continued and not sol.success and task.ocp.path is None and not beaten \
+                and sol.stats["return_status"] in SUCCESS:
+            # the continued optimum converged but the held refinements did not verify it: the
+            # plain first solve may land in another basin whose transients the grid resolves
+            # (a force-tracking task's safety net; a min-energy band that cannot hold would only
+            # pay twice), before the free rounds, which cost most (battery case 005: 150 s of
+            # free rounds, unverified, then the plain path verified in 8 s)
+            plain = dataclasses.replace(task, settings=dataclasses.replace(task.settings,
+                                                                           continuation=1.0))
+            other = solve_verified(plain, options=options, solver=solver)
+            log += [{**a, "attempt": f"without the continuation: {a['attempt']}"}
+                    for a in other.stats["strategy"]["attempts"]]
+            if other.success:
+                break
         latest = coarse
         for round_ in range(rounds):
             # refine the latest grid (the refinements accumulate: an optimum that moved its
@@ -140,32 +155,15 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
             if (sol.success or latest.stats["return_status"] not in SUCCESS
                     or not _deviates(latest) or latest.verification.get("passed")):
                 break
-            if free:            # (the coarse grid holds nothing: neither do these)
-                grid = refined_grid(latest)
-                hold = np.zeros(len(grid) - 1, bool)
-            else:
-                grid, hold = refinement(latest)
-            finer = dataclasses.replace(latest.task.settings, grid=tuple(grid),
-                                        intervals=len(grid) - 1,
-                                        control_hold=tuple(bool(h) for h in hold))
             name = f"refinement {round_ + 1}" + (" (free controls)" if free else "")
-            latest = _refined(latest, finer, name, log, options)
+            latest = _refined(latest, _finer(latest, free), name, log, options)
             if _rank(latest) <= _rank(sol):
                 sol = latest
-    if continued and not sol.success and task.ocp.path is None and not beaten \
-            and sol.stats["return_status"] in SUCCESS:
-        # the continued optimum converged but no refinement verified it: the plain first solve
-        # may land in another basin whose transients the grid resolves (a force-tracking task's
-        # safety net; a min-energy band that cannot hold would only pay twice)
-        plain = dataclasses.replace(task, settings=dataclasses.replace(task.settings,
-                                                                       continuation=1.0))
-        other = solve_verified(plain, options=options, solver=solver)
-        log += [{**a, "attempt": f"without the continuation: {a['attempt']}"}
-                for a in other.stats["strategy"]["attempts"]]
-        if _rank(other) < _rank(sol):        # (its warnings are its own strategy's already)
-            other.stats["strategy"] = {"attempts": log, "intervals": other.nlp.layout.intervals,
-                                       "time_s": time.perf_counter() - started}
-            return other
+    if other is not None and _rank(other) < _rank(sol):
+        # (its warnings are its own strategy's already)
+        other.stats["strategy"] = {"attempts": log, "intervals": other.nlp.layout.intervals,
+                                   "time_s": time.perf_counter() - started}
+        return other
     sol.stats["strategy"] = {"attempts": log, "intervals": sol.nlp.layout.intervals,
                              "time_s": time.perf_counter() - started}
     if pressure_bounds(sol.task.settings) != pressure_bounds(task.settings):
@@ -177,6 +175,19 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
     if stuck:
         sol.warnings.append(stuck)
     return sol
+
+
+def _finer(sol: Solution, free: bool = False):
+    """``sol``'s settings on its refined grid: split where the error is made, the pieces holding
+    the coarse controls (:func:`refinement`), or, ``free``, where the replay deviates, each piece
+    with a control of its own (:func:`refined_grid`; the coarse grid's holds are dropped)."""
+    if free:
+        grid = refined_grid(sol)
+        hold = np.zeros(len(grid) - 1, bool)
+    else:
+        grid, hold = refinement(sol)
+    return dataclasses.replace(sol.task.settings, grid=tuple(grid), intervals=len(grid) - 1,
+                               control_hold=tuple(bool(h) for h in hold))
 
 
 def _to_refine(best: Solution, candidates: list[Solution]) -> Solution:
