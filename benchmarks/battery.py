@@ -50,7 +50,7 @@ from orv_ocp.compiled import cache_dir  # noqa: E402
 from orv_ocp.errors import ProblemError  # noqa: E402
 from orv_ocp.results import write_atomic, write_json  # noqa: E402
 from orv_ocp.solve import SUCCESS  # noqa: E402
-from orv_ocp.statics import force_range, static_reach  # noqa: E402
+from orv_ocp.statics import flow_warnings, force_range, static_reach  # noqa: E402
 from orv_ocp.threads import single_threaded  # noqa: E402
 
 SYSTEMS = ("orv", "mvs")
@@ -211,7 +211,11 @@ def solve_file(path: str, result_path: str | None = None) -> dict:
             "iterations_all": sum(a["iterations"] for a in attempts) or st["iterations"],
             "tracking_rmse_N": sol.tracking_rmse,
             "metering_fraction": sol.sizing.metering_fraction if sol.sizing else None,
-            "warnings": list(sol.warnings)}
+            "warnings": list(sol.warnings),
+            # the task asks for more flow than the valve passes (statics.flow_warnings, generous
+            # bounds): a band reported missed is then the problem's answer, not a solver failure
+            "beyond_valve": bool(flow_warnings(sol.task.model, sol.task.settings.reference,
+                                               sol.task.settings.horizon))}
 
 
 def _child(path: str, result_path: str, conn) -> None:
@@ -278,6 +282,8 @@ def summary(rows: list[dict]) -> dict:
             "solve_pct": 100.0 * sum(r["converged"] for r in rows) / n if n else None,
             "verify_pct": 100.0 * sum(r["verified"] for r in rows) / n if n else None,
             "band_missed": sum(_band_missed(r) for r in rows),
+            "band_missed_beyond_valve": sum(_band_missed(r) and bool(r.get("beyond_valve"))
+                                            for r in rows),
             "median_time_s": statistics.median(times) if times else None}
 
 
@@ -308,10 +314,10 @@ def markdown(rows: list[dict]) -> str:
     """The summary table, a table by draw, and the cases that failed with their statuses."""
     s = summary(rows)
     lines = ["| cases | solved (IPOPT converged) | verified | band missed (reported infeasible) | "
-             "median solve time [s] |",
-             "|---|---|---|---|---|",
+             "of them, beyond the valve's flow | median solve time [s] |",
+             "|---|---|---|---|---|---|",
              f"| {s['cases']} | {s['solve_pct']:.0f} % | {s['verify_pct']:.0f} % | "
-             f"{s['band_missed']} | {s['median_time_s']:.3g} |", "",
+             f"{s['band_missed']} | {s['band_missed_beyond_valve']} | {s['median_time_s']:.3g} |", "",
              "| draw | value | cases | solved | verified | median time [s] |",
              "|---|---|---|---|---|---|"]
     for factor, groups in by_factor(rows).items():
@@ -333,7 +339,10 @@ def markdown(rows: list[dict]) -> str:
 
 def _short(row: dict) -> str:
     if _band_missed(row):
-        return "band missed (" + row["result_status"].split("; ")[1].split(" (widen")[0] + ")"
+        beyond = "; the reference asks for more flow than the valve passes" \
+            if row.get("beyond_valve") else ""
+        return ("band missed (" + row["result_status"].split("; ")[1].split(" (widen")[0]
+                + beyond + ")")
     if row["converged"] and not row["verified"]:
         return f"unverified ({row['status']})"
     return row["status"].replace("|", "/")

@@ -5,7 +5,9 @@ has a numerical stand-in (a dynamic spool's friction), the first solve is a
 continuation: the NLP with the stand-in ``[ocp] continuation`` times wider and without its
 stiction, then at the problem's width with the stiction raised step by step, each from the
 last optimum (:func:`_continued`); a force-tracking task whose continued optimum stays
-unverified runs the plain strategy too, and the better result is returned. Then three things go
+unverified after the held refinements (below) runs the plain strategy too, before the free
+rounds (a verified plain optimum ends the solve), and the better result is returned. Then
+three things go
 wrong on problems nobody tuned, and each has its remedy here:
 
 * IPOPT fails (restoration failure, iteration limit, infeasibility) from the feedforward

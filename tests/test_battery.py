@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import orv_ocp
-from orv_ocp.statics import static_reach
+from orv_ocp.statics import flow_warnings, static_reach
 from orv_ocp.tasks import build_task
 
 from conftest import ROOT
@@ -96,3 +96,19 @@ def test_two_workers_write_every_row_and_the_summary(tmp_path):
     rows = battery.read_rows(tmp_path / "battery.jsonl")
     assert sorted(r["case"][:3] for r in rows) == ["000", "001"]
     assert json.loads((tmp_path / "b.json").read_text())["summary"]["cases"] == 2
+
+
+def test_a_band_missed_beyond_the_valves_flow_is_counted_apart():
+    # case 000 (4-unit ORV, 1 L/min valve, steps): the reference asks for more flow than every
+    # supply port passes fully open, so its band cannot hold whatever the solver does
+    task = build_task(orv_ocp.from_dict(battery.problem_table(0, battery.draw(1, 0))))
+    assert flow_warnings(task.model, task.settings.reference, task.settings.horizon)
+    missed = {"result_status": "infeasible: the band |F - F_ref| <= 3 N cannot hold; missed by "
+                               "12 N at t = 1 s (widen it)", "converged": True, "verified": False,
+              "status": "Solve_Succeeded", "solve_time_s": 1.0}
+    rows = [{**missed, "beyond_valve": True}, {**missed, "beyond_valve": False},
+            {**missed, "result_status": "unverified: ...", "beyond_valve": True}]
+    s = battery.summary(rows)
+    assert s["band_missed"] == 2 and s["band_missed_beyond_valve"] == 1
+    assert battery._short(rows[0]).endswith("the reference asks for more flow than the valve passes)")
+    assert "valve passes" not in battery._short(rows[1])
