@@ -5,9 +5,7 @@ has a numerical stand-in (a dynamic spool's friction), the first solve is a
 continuation: the NLP with the stand-in ``[ocp] continuation`` times wider and without its
 stiction, then at the problem's width with the stiction raised step by step, each from the
 last optimum (:func:`_continued`); a force-tracking task whose continued optimum stays
-unverified after the held refinements (below) runs the plain strategy too, before the free
-rounds (a verified plain optimum ends the solve), and the better result is returned. Then
-three things go
+unverified runs the plain strategy too, and the better result is returned. Then three things go
 wrong on problems nobody tuned, and each has its remedy here:
 
 * IPOPT fails (restoration failure, iteration limit, infeasibility) from the feedforward
@@ -130,25 +128,10 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
     beaten = (beat is not None and sol.stats["return_status"] in SUCCESS and not sol.success
               and sol.objective > beat)
     rounds = 0 if beaten else task.settings.refinements
-    other = None
     for free in (False, True):
         # first where the error is made, the pieces holding the coarse controls; where that
         # does not verify, where the replay deviates, the pieces free (each has its own
         # control), from the coarse optimum again
-        if free and continued and not sol.success and task.ocp.path is None and not beaten \
-                and sol.stats["return_status"] in SUCCESS:
-            # the continued optimum converged but the held refinements did not verify it: the
-            # plain first solve may land in another basin whose transients the grid resolves
-            # (a force-tracking task's safety net; a min-energy band that cannot hold would only
-            # pay twice), before the free rounds, which cost most (battery case 005: 150 s of
-            # free rounds, unverified, then the plain path verified in 8 s)
-            plain = dataclasses.replace(task, settings=dataclasses.replace(task.settings,
-                                                                           continuation=1.0))
-            other = solve_verified(plain, options=options, solver=solver)
-            log += [{**a, "attempt": f"without the continuation: {a['attempt']}"}
-                    for a in other.stats["strategy"]["attempts"]]
-            if other.success:
-                break
         latest = coarse
         for round_ in range(rounds):
             # refine the latest grid (the refinements accumulate: an optimum that moved its
@@ -161,11 +144,22 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
             latest = _refined(latest, _finer(latest, free), name, log, options)
             if _rank(latest) <= _rank(sol):
                 sol = latest
-    if other is not None and _rank(other) < _rank(sol):
-        # (its warnings are its own strategy's already)
-        other.stats["strategy"] = {"attempts": log, "intervals": other.nlp.layout.intervals,
-                                   "time_s": time.perf_counter() - started}
-        return other
+    if continued and not sol.success and task.ocp.path is None and not beaten \
+            and sol.stats["return_status"] in SUCCESS:
+        # the continued optimum converged but no refinement verified it: the plain first solve
+        # may land in another basin whose transients the grid resolves (a force-tracking task's
+        # safety net; a min-energy band that cannot hold would only pay twice). (Run before the
+        # free-controls rounds instead, it saved case 005 150 s, and cost case 016 36 s and a
+        # 400x worse verified optimum: benchmarks/README.md, session p)
+        plain = dataclasses.replace(task, settings=dataclasses.replace(task.settings,
+                                                                       continuation=1.0))
+        other = solve_verified(plain, options=options, solver=solver)
+        log += [{**a, "attempt": f"without the continuation: {a['attempt']}"}
+                for a in other.stats["strategy"]["attempts"]]
+        if _rank(other) < _rank(sol):        # (its warnings are its own strategy's already)
+            other.stats["strategy"] = {"attempts": log, "intervals": other.nlp.layout.intervals,
+                                       "time_s": time.perf_counter() - started}
+            return other
     sol.stats["strategy"] = {"attempts": log, "intervals": sol.nlp.layout.intervals,
                              "time_s": time.perf_counter() - started}
     if pressure_bounds(sol.task.settings) != pressure_bounds(task.settings):

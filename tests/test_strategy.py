@@ -383,24 +383,6 @@ def test_an_unverified_continued_optimum_falls_back_to_the_plain_first_solve():
     assert sol.objective in [a["objective"] for a in attempts[1:]]
 
 
-def test_the_plain_path_runs_before_the_continued_optimums_free_rounds():
-    # 20 intervals, one refinement round: the continued optimum's held refinement stays
-    # unverified; the plain path (the problem's own stand-in from the feedforward) runs next,
-    # before the free-controls rounds (the costliest: battery case 005 spent 150 s in them,
-    # unverified, before the plain path verified in 8 s), and its verified optimum ends them
-    task = _dynamic_spool_task(intervals=20, refinements=1)
-    sol = solve_verified(task)
-    attempts = sol.stats["strategy"]["attempts"]
-    names = [a["attempt"] for a in attempts]
-    plain = names.index("without the continuation: first")
-    assert names[plain - 1] == "refinement 1" and not attempts[plain - 1]["verified"], names
-    assert not any("(free controls)" in n for n in names[:plain]), names
-    assert sol.success and attempts[-1]["verified"], names
-    assert names[-1].startswith("without the continuation: ")
-    assert sol.objective == attempts[-1]["objective"]    # the plain path's optimum is returned
-    assert sol.stats["strategy"]["attempts"] == attempts and len(attempts) == len(names)
-
-
 def test_an_nlp_ipopt_calls_infeasible_is_reported_failed_with_where_it_stopped():
     # orv_min_energy asked to end at 0.5 m/s on a 50 kN/m spring, 1 kg: the load's end state
     # the band and the bundle cannot give (the terminal rows are hard even with the band elastic)
