@@ -532,6 +532,11 @@ class Solver:
                                f"{h['hysteresis_velocity'] * 1e3:.3g} mm/s), it deviates by "
                                f"{h['max_deviation']:.3g} (force rms {h['force_rms']:.3g}): an "
                                f"optimum of the stand-in, not of the spool's friction sign")
+            elif ok and not v["passed"] and "max_deviation" in v.get("stand_in", {}):
+                h = v["stand_in"]
+                sol.status += (f"; on the NLP's friction stand-in it deviates too, by "
+                               f"{h['max_deviation']:.3g}: the grid, not the stand-in, misses "
+                               f"the plant's transients (more [ocp] intervals or refinements)")
         return sol
 
 

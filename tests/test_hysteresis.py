@@ -198,6 +198,38 @@ def test_an_optimum_of_a_creeping_stand_in_is_said_and_the_strategy_finds_one_th
     assert held.verification["max_deviation"] < 0.05 and "stand_in" not in held.verification
 
 
+def test_a_replay_that_fails_on_the_stand_in_too_is_said_to_be_the_grids():
+    # orv_force_tracking with a 200 Hz spool over 0.6 s, the stand-in without stiction: its
+    # optimum deviates on the sign and on the NLP's own stand-in alike (the collocation does
+    # not follow the spool's and the units' transients), less on a finer grid; the status
+    # says the grid misses them, not the stand-in
+    import copy
+    import dataclasses
+
+    from conftest import PROBLEMS
+    from orv_ocp.solve import Solver
+    from orv_ocp.tasks import build_task, parse_settings
+
+    base = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")
+    deviation = {}
+    for n in (10, 30):
+        raw = copy.deepcopy(base.raw)
+        raw["valve"]["spool"] = "dynamic"
+        raw["ocp"].update({"horizon": "0.6 s", "intervals": n})
+        problem = orv_ocp.from_dict(raw, source=base.source)
+        task = build_task(problem, dataclasses.replace(parse_settings(problem), stiction=0.0))
+        sol = Solver(task, compiler=False).solve()
+        assert sol.stats["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        h = sol.verification["stand_in"]
+        assert not sol.success and not h["passed"]
+        assert h["max_deviation"] > sol.verification["tolerance"]
+        assert "the grid, not the stand-in, misses the plant's transients" in sol.status
+        assert f"deviates too, by {h['max_deviation']:.3g}" in sol.status
+        assert "an optimum of the stand-in" not in sol.status
+        deviation[n] = h["max_deviation"]
+    assert deviation[30] < 0.8 * deviation[10]
+
+
 def test_an_mpc_on_a_dynamic_spool_linearises_the_friction_without_stiction():
     # orv_mpc with a 200 Hz spool, 0.06 mm hysteresis, 0.5 s: the plant has the sign; the
     # controller's model drops the stand-in's stiction (linearised where the spool sticks, a
