@@ -112,3 +112,24 @@ def test_a_band_missed_beyond_the_valves_flow_is_counted_apart():
     assert s["band_missed"] == 2 and s["band_missed_beyond_valve"] == 1
     assert battery._short(rows[0]).endswith("the reference asks for more flow than the valve passes)")
     assert "valve passes" not in battery._short(rows[1])
+
+
+def test_attempts_are_tallied_by_kind(tmp_path):
+    import battery_attempts as ba
+
+    assert ba.kind("continuation: stand-ins x10, pressures from -0.1 to 3 MPa") == \
+        "continuation: wide NLP"
+    assert ba.kind("continuation: stiction 0.9") == "continuation: stiction steps"
+    assert ba.kind("first, from the continuation") == "continuation: stiction 1 (the problem's own)"
+    assert ba.kind("refinement 2 (free controls), cold start") == "refinement, free controls"
+    assert ba.kind("without the continuation: refinement 1") == "plain path: refinement, held controls"
+    assert ba.kind("restart: static guess, elastic band (penalty 10000)") == "restart"
+    (tmp_path / "results").mkdir()
+    attempts = [{"attempt": "first", "iterations": 10, "time_s": 1.0, "verified": False},
+                {"attempt": "refinement 1", "iterations": 5, "time_s": 3.0, "verified": True}]
+    (tmp_path / "results" / "a.json").write_text(
+        json.dumps({"solver": {"strategy": {"attempts": attempts}}}))
+    rows, cases = ba.tally([tmp_path])
+    assert cases == 1 and rows["refinement, held controls"] == {
+        "attempts": 1, "cases": 1, "iterations": 5, "time_s": 3.0, "verified": 1}
+    assert "| refinement, held controls | 1 | 1 | 5 | 3.0 | 75 % | 1 |" in ba.markdown(rows, cases)
