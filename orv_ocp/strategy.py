@@ -149,8 +149,9 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
         # the continued optimum converged but no refinement verified it: the plain first solve
         # may land in another basin whose transients the grid resolves (a force-tracking task's
         # safety net; a min-energy band that cannot hold would only pay twice). (Run before the
-        # free-controls rounds instead, it saved case 005 150 s, and cost case 016 36 s and a
-        # 400x worse verified optimum: benchmarks/README.md, session p)
+        # free-controls rounds instead, it saved case 005 150 s and verified 029 within 300 s,
+        # and cost case 016 36 s and a 400x worse verified optimum: benchmarks/README.md,
+        # session p)
         plain = dataclasses.replace(task, settings=dataclasses.replace(task.settings,
                                                                        continuation=1.0))
         other = solve_verified(plain, options=options, solver=solver)
