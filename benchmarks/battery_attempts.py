@@ -20,6 +20,9 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from orv_ocp.results import write_json  # noqa: E402
 
 #: (kind, test on the attempt's name), first match wins; the plain path's attempts are the
 #: same kinds behind "without the continuation: "
@@ -94,7 +97,7 @@ def main(argv=None) -> int:
     rows, cases = tally(args.folders)
     print(markdown(rows, cases), end="")
     if args.json:
-        args.json.write_text(json.dumps({"cases": cases, "kinds": rows}, indent=1) + "\n")
+        write_json(args.json, {"cases": cases, "kinds": rows})        # (atomically)
     return 0
 
 
