@@ -63,6 +63,12 @@ SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 #: Largest rms of the replay's force error over the reference's peak for a verified optimum
 #: (MODEL.md 6).
 FORCE_RMS_LIMIT = 0.02
+#: The replay's relative and absolute tolerances (on the scaled states). Against a replay at
+#: 1e-10 / 1e-11, these stay within 2e-5 (scaled) and the energy books within 6e-6 (relative)
+#: on the shipped OCPs and orv_force_tracking with a dynamic spool: nearly four decades below
+#: ``verify_tolerance``'s default 0.1, at 0.35 to 0.8x the time of 1e-8 / 1e-9
+#: (``benchmarks/replay_tolerance.py``; benchmarks/README.md, "The replay's tolerance").
+REPLAY_RTOL, REPLAY_ATOL = 1e-7, 1e-8
 
 
 @dataclass
@@ -579,7 +585,7 @@ def verify_by_replay(sol: Solution, x0: np.ndarray, band: bool = True) -> dict:
     at = np.searchsorted(dense, sol.t)
     try:
         dense_states, dense_alg, dense_books = replay(model, x0, sol.nlp.t_grid, sol.controls_grid,
-                                                      dense)
+                                                      dense, rtol=REPLAY_RTOL, atol=REPLAY_ATOL)
     except Exception as exc:   # an integrator failure is a finding, not a crash
         return {"passed": False, "reason": str(exc), "tolerance": task.settings.verify_tolerance,
                 "max_deviation": float("inf"), "worst_state": "", "worst_time": float("nan"),
@@ -634,7 +640,7 @@ def _on_the_stand_in(sol: Solution, x0: np.ndarray, peak: float) -> dict:
     model = sol.task.model
     try:
         states, algebraics, _ = replay(model, x0, sol.nlp.t_grid, sol.controls_grid, sol.t,
-                                       exact_hysteresis=False)
+                                       rtol=REPLAY_RTOL, atol=REPLAY_ATOL, exact_hysteresis=False)
     except Exception:
         return {"passed": False}
     dev = float(np.max(np.abs(states - sol.states) / model.state_scale[:, None]))

@@ -69,6 +69,26 @@ def test_energy_books_close_and_agree_with_the_replay(name, request):
     assert abs(sol.verification["supply_energy_difference"]) < 0.03
 
 
+@pytest.mark.parametrize("spool", ["ideal", "dynamic"])
+def test_the_replays_tolerances_are_far_inside_the_verification_tolerance(min_energy, spool):
+    # the verification replay (REPLAY_RTOL, REPLAY_ATOL) against one at 1e-10 / 1e-11: the
+    # states within 1e-4 (scaled; verify_tolerance is 0.1), the energy books within 1e-5
+    from orv_ocp.simulate import replay
+    from orv_ocp.solve import REPLAY_ATOL, REPLAY_RTOL
+    sol = min_energy
+    if spool == "dynamic":      # (the sign's event location on the command's grid)
+        t = _small(intervals=40, refinements=0)
+        t["valve"].update(spool="dynamic")
+        sol = Solver(build_task(orv_ocp.from_dict(t))).solve()
+    model = sol.task.problem.model()
+    args = (model, sol.task.x0, sol.nlp.t_grid, sol.controls_grid, sol.t)
+    x, _, q = replay(*args, rtol=REPLAY_RTOL, atol=REPLAY_ATOL)
+    x_tight, _, q_tight = replay(*args, rtol=1e-10, atol=1e-11)
+    assert np.max(np.abs(x - x_tight) / model.state_scale[:, None]) < 1e-4
+    assert np.max(np.abs(q[:, -1] - q_tight[:, -1])) < 1e-5 * np.max(np.abs(q_tight[:, -1]))
+    assert REPLAY_RTOL <= 1e-6 * parse_settings(sol.task.problem).verify_tolerance
+
+
 def test_crossflow_costs_the_orv_at_recruitment(orv):
     # crossflow (through the supply chamber) flows while port 2 opens beside port 1, i.e.
     # while unit 2 is recruited; the largest tracking errors sit at the recruitment transitions
