@@ -23,10 +23,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from orv_ocp.results import write_json  # noqa: E402
+from orv_ocp.strategy import COMPENSATED  # noqa: E402
 
-#: (kind, test on the attempt's name), first match wins; the plain path's attempts are the
-#: same kinds behind "without the continuation: "
+#: (kind, test on the attempt's name), first match wins; the plain path's and the friction-
+#: compensated route's attempts are the same kinds behind their prefixes (:data:`PREFIXES`)
 KINDS = (
+    ("continuation: without friction", lambda n: n.startswith("continuation: without friction")),
+    ("continuation: compensated (the problem's own)",
+     lambda n: n.startswith("first, from the compensated")),
     ("continuation: wide NLP", lambda n: n.startswith("continuation: stand-ins x")),
     ("continuation: stiction steps", lambda n: n.startswith("continuation: stiction")),
     ("continuation: stiction 1 (the problem's own)",
@@ -37,14 +41,17 @@ KINDS = (
     ("band penalty raised", lambda n: n.startswith("band penalty")),
     ("restart", lambda n: n.startswith(("restart", "elastic band"))),
 )
-PLAIN = "without the continuation: "
+#: attempt-name prefix: the kind's prefix
+PREFIXES = {"without the continuation: ": "plain path: ", COMPENSATED: "compensated route: "}
 
 
 def kind(name: str) -> str:
-    """The kind of an attempt named ``name`` (:data:`KINDS`), prefixed for the plain path."""
+    """The kind of an attempt named ``name`` (:data:`KINDS`), prefixed for the plain path and
+    the friction-compensated route."""
     prefix = ""
-    while name.startswith(PLAIN):
-        name, prefix = name[len(PLAIN):], "plain path: "
+    for start, label in PREFIXES.items():
+        while name.startswith(start):
+            name, prefix = name[len(start):], label
     for label, test in KINDS:
         if test(name):
             return prefix + label

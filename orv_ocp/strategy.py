@@ -4,8 +4,10 @@ A solution counts only when it holds on the problem's own model (MODEL.md 6). Wh
 has a numerical stand-in (a dynamic spool's friction), the first solve is a
 continuation: the NLP with the stand-in ``[ocp] continuation`` times wider and without its
 stiction, then at the problem's width with the stiction raised step by step, each from the
-last optimum (:func:`_continued`); a force-tracking task whose continued optimum stays
-unverified runs the plain strategy too, and the better result is returned. Then three things go
+last optimum (:func:`_continued`); where that optimum stays unverified after its refinements,
+the continuation's other route runs (the spool without friction, then the problem's own from
+that optimum, its commands compensated: :func:`compensated`), and a force-tracking task still
+unverified runs the plain strategy too; the best result is returned. Then three things go
 wrong on problems nobody tuned, and each has its remedy here:
 
 * IPOPT fails (restoration failure, iteration limit, infeasibility) from the feedforward
@@ -74,6 +76,9 @@ LOWER_FACTOR = 10.0
 PENALTY_STEPS, PENALTY_STEP = 2, 100.0
 #: An interval whose own (local) error exceeds this fraction of the tolerance is refined.
 LOCAL_FRACTION = 0.25
+#: The attempts of the continuation's route from the spool without friction, where it follows
+#: the stiction steps' (:func:`solve_verified`), are named with this prefix.
+COMPENSATED = "friction compensated: "
 #: After the continuation's NLP without stiction, the problem's friction stand-in's width with
 #: its stiction raised in these steps, each from the last; the first that verifies ends them (a
 #: spool the friction holds answers no small change of its command: from a start where it
@@ -84,7 +89,8 @@ STICTION_STEPS = (0.0, 0.9, 0.99, 1.0)
 
 def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | None = None,
                    warm_start: dict | None = None, guess: np.ndarray | None = None,
-                   near: bool = False, copy: bool = False, beat: float | None = None) -> Solution:
+                   near: bool = False, copy: bool = False, beat: float | None = None
+                   ) -> Solution | None:
     """Solve ``task``; restart and refine as the module docstring says. ``solver``: one already
     built for ``task`` (it is reused for the first attempt). ``near``: ``guess`` is a nearby
     NLP's optimum (IPOPT started near it: :data:`~orv_ocp.solve.NEAR_OPTIONS`); ``copy``: a
@@ -92,7 +98,10 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
     the objective of a verified optimum of ``task`` found otherwise (compare's other start): a
     first solve that converges unverified above it is returned as it is, not refined (refining
     a coarse optimum resolves the transients it cheated on, which costs; on compare_default's
-    MVS its objective rose from 4.46e-4 to 7.26e-4 against the other start's verified 3.86e-4)."""
+    MVS its objective rose from 4.46e-4 to 7.26e-4 against the other start's verified 3.86e-4).
+    None only for a task whose settings say ``compensated`` (this strategy's own second route:
+    its continuation and refinements, no restart, no plain path) where that route does not
+    converge."""
     started = time.perf_counter()
     solver = solver or Solver(task, options=options)
     log = []
@@ -101,11 +110,14 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
     if warm_start is None and guess is None:
         sol = _continued(task, solver, log, options)
         continued = sol is not None
+    if sol is None and task.settings.compensated:
+        return None             # (the caller's own attempts follow: the plain first solve)
     if sol is None:
         sol = solver.solve(warm_start=warm_start, guess=guess, near=near, copy=copy)
         log.append(_entry("first", sol))
     candidates = [sol]
-    if sol.stats["return_status"] not in SUCCESS and warm_start is None and guess is None:
+    if (sol.stats["return_status"] not in SUCCESS and warm_start is None and guess is None
+            and not task.settings.compensated):
         # (the continuation's steps count: an NLP they call infeasible is this one widened)
         infeasible = any(a["status"] == "Infeasible_Problem_Detected" for a in log)
         for name, other, rebuild, after_infeasible in _restarts(task):
@@ -144,8 +156,22 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
             latest = _refined(latest, _finer(latest, free), name, log, options)
             if _rank(latest) <= _rank(sol):
                 sol = latest
+    if continued and not sol.success and not beaten and not task.settings.compensated:
+        # the stiction steps' optimum, refined, did not verify: the continuation's other route,
+        # from the spool without friction (first, it verified 2 of 13 battery cases' optima
+        # 40 to 600x worse than the stiction steps' own, and cost 007 its verification; after
+        # them it verified 012, which they left unverified at 300 s: benchmarks/README.md,
+        # session q)
+        route = dataclasses.replace(task, settings=dataclasses.replace(task.settings,
+                                                                       compensated=True))
+        other = solve_verified(route, options=options, solver=solver)
+        if other is not None:
+            log += [{**a, "attempt": f"{COMPENSATED}{a['attempt']}"}
+                    for a in other.stats["strategy"]["attempts"]]
+            if _rank(other) < _rank(sol):
+                sol = other
     if continued and not sol.success and task.ocp.path is None and not beaten \
-            and sol.stats["return_status"] in SUCCESS:
+            and sol.stats["return_status"] in SUCCESS and not task.settings.compensated:
         # the continued optimum converged but no refinement verified it: the plain first solve
         # may land in another basin whose transients the grid resolves (a force-tracking task's
         # safety net; a min-energy band that cannot hold would only pay twice). (Run before the
@@ -228,16 +254,75 @@ def _locally_infeasible(sol: Solution, log: list) -> str:
 
 def _continued(task: Task, solver: Solver, log: list, options) -> Solution | None:
     """The first solve by continuation, where the task asks for it (``[ocp] continuation`` >
-    1) and the valve has a numerical stand-in to widen (:meth:`~orv_ocp.problem.ValveSpec.
-    widened`): the NLP with the stand-ins ``continuation`` times wider and without the friction
-    stand-in's stiction, from the feedforward; then at the problem's width with the stiction
-    raised in ``STICTION_STEPS``, each started near the last converged optimum (the first from
-    the feedforward where the wide NLP failed), until one verifies or one fails to converge;
-    the best of them (:func:`_rank`). None (the first solve is then the plain one, from the
-    feedforward) where it does not apply, or where no step converges."""
+    1) and the valve has a numerical stand-in (:meth:`~orv_ocp.problem.ValveSpec.widened`: a
+    dynamic spool's friction): the widened stand-in's stiction steps (:func:`_stiction_steps`),
+    or, for a task whose settings say ``compensated``, the NLP without the friction and the
+    problem's own from that optimum, its commands compensated (:func:`_compensated_route`).
+    None (the first solve is then the plain one, from the feedforward) where it does not
+    apply, or where nothing converges."""
     factor = task.settings.continuation
-    if task.settings.widen != 1.0 or not task.problem.valve.widened(factor):
+    if (task.settings.widen != 1.0 or task.settings.friction != 1.0
+            or not task.problem.valve.widened(factor)):
         return None
+    if task.settings.compensated:
+        return _compensated_route(task, solver, log, options)
+    return _stiction_steps(task, solver, log, options)
+
+
+def _compensated_route(task: Task, solver: Solver, log: list, options) -> Solution | None:
+    """The NLP with the spool's friction removed (f_hs = 0), from the feedforward (with the
+    pressures widened where IPOPT calls it infeasible, as a failed first solve is restarted);
+    then the problem's own NLP started near that optimum, its commands compensated
+    (:func:`compensated`). That solution, or None where either does not converge."""
+    settings, label = task.settings, ""
+
+    def free_solve():
+        free_task = build_task(task.problem, dataclasses.replace(settings, friction=0.0))
+        free = Solver(free_task, options=options, compiler=False).solve(verify=False)
+        # (not replayed: it is no optimum of the problem's own model, and never returned)
+        log.append({**_entry(f"continuation: without friction{label}", free), "verified": False})
+        return free
+
+    free = free_solve()
+    wider = _widened(settings, task.model)
+    if free.stats["return_status"] == "Infeasible_Problem_Detected" and wider:
+        settings, label = wider[0], f", {wider[1]}"
+        free = free_solve()
+    if free.stats["return_status"] not in SUCCESS:
+        return None
+    own = solver if settings is task.settings else Solver(build_task(task.problem, settings),
+                                                          options=options)
+    step = own.solve(guess=compensated(free, own), near=True)
+    log.append(_entry(f"first, from the compensated optimum without friction{label}", step))
+    return step if step.stats["return_status"] in SUCCESS else None
+
+
+def compensated(free: Solution, solver: Solver) -> np.ndarray:
+    """The optimum ``free`` of a dynamic spool's NLP without friction, as a guess for
+    ``solver``'s NLP, whose spool has it: the states kept, each interval's command plus
+    f_hs sign(s') / K_v, the sign of the spool's mean velocity over that interval. While a
+    spool slides its friction is that constant, +-f_hs, which the added command cancels: where
+    the velocity keeps its sign over an interval, the spool with friction moves under the
+    compensated command as the spool without it did (seed eq. 5)."""
+    model = solver.task.model
+    spool = model.spool
+    X, U, Xc, _ = free.nlp.unpack(free.primal)
+    U = np.array(U, float)
+    velocities = [i for i, name in enumerate(model.state_names) if name.startswith("spool_velocity")]
+    for j, i in enumerate(velocities):
+        U[j] += spool.hysteresis / spool.gain * np.sign(Xc[i].mean(axis=1))
+    ocp = solver.task.ocp
+    U = np.clip(U, ocp.u_lb[:, None], ocp.u_ub[:, None])
+    return solver.pack(X, U, Xc)
+
+
+def _stiction_steps(task: Task, solver: Solver, log: list, options) -> Solution | None:
+    """The continuation's other route: the NLP with the friction stand-in ``[ocp]
+    continuation`` times wider and without its stiction, from the feedforward; then at the
+    problem's width with the stiction raised in ``STICTION_STEPS``, each started near the last
+    converged optimum (the first from the feedforward where the wide NLP failed), until one
+    verifies or one fails to converge; the best of them (:func:`_rank`), or None."""
+    factor = task.settings.continuation
     settings, label = task.settings, ""
 
     def wide_solve():

@@ -100,6 +100,14 @@ class OCPSettings:
     #: no widening (``widen``) drops it (1: the problem's stand-in; :meth:`~orv_ocp.physics.
     #: spool.DynamicSpool.friction`)
     stiction: float = 1.0
+    #: set by the solve strategy, not by a problem file: the spool's friction f_hs times this
+    #: (1: the problem's; 0: none, the continuation's first NLP, whose spool the friction
+    #: compensation then carries onto the problem's: :func:`~orv_ocp.strategy.compensated`)
+    friction: float = 1.0
+    #: set by the solve strategy, not by a problem file: the continuation's route is the spool
+    #: without friction, then the problem's from that optimum, its commands compensated
+    #: (:func:`~orv_ocp.strategy.compensated`), instead of the widened stand-in's stiction steps
+    compensated: bool = False
     #: the objective's size, which IPOPT measures it against: it sees J / objective_scale, and
     #: its absolute tolerances (tol 1e-6, acceptable_tol 1e-4) apply to that. 1: unscaled.
     #: A force-tracking optimum costs 1e-8 to 1e-3, below those tolerances; 1e-6 (the cost of
@@ -111,7 +119,8 @@ class OCPSettings:
 
 #: Every key an ``[ocp]`` table may hold.
 #: (The solve strategy's own fields are no file key.)
-STRATEGY_FIELDS = ("band_penalty", "control_hold", "widen", "stiction")
+STRATEGY_FIELDS = ("band_penalty", "control_hold", "widen", "stiction", "friction",
+                   "compensated")
 OCP_KEYS = tuple(f.name for f in fields(OCPSettings) if f.name not in STRATEGY_FIELDS)
 
 
@@ -393,6 +402,8 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
     overrides = problem.valve.widened(s.widen)
     if s.stiction != 1.0 and problem.valve.friction_stand_in:
         overrides.setdefault("stiction", s.stiction)
+    if s.friction != 1.0 and problem.valve.friction_stand_in:
+        overrides["hysteresis"] = s.friction * problem.valve.hysteresis
     if not problem.smoothing_free:
         overrides.update(crossflow_gate=s.crossflow_gate, crossflow_width=s.crossflow_width,
                          opening_smoothing=s.opening_smoothing)

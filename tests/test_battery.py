@@ -124,6 +124,9 @@ def test_attempts_are_tallied_by_kind(tmp_path):
     assert ba.kind("refinement 2 (free controls), cold start") == "refinement, free controls"
     assert ba.kind("without the continuation: refinement 1") == "plain path: refinement, held controls"
     assert ba.kind("restart: static guess, elastic band (penalty 10000)") == "restart"
+    assert ba.kind("friction compensated: continuation: without friction") == \
+        "compensated route: continuation: without friction"
+    assert ba.kind("friction compensated: refinement 1") == "compensated route: refinement, held controls"
     (tmp_path / "results").mkdir()
     attempts = [{"attempt": "first", "iterations": 10, "time_s": 1.0, "verified": False},
                 {"attempt": "refinement 1", "iterations": 5, "time_s": 3.0, "verified": True}]

@@ -362,6 +362,25 @@ def test_the_first_solve_continues_from_wider_stand_ins_to_the_problems_own():
     assert sol.objective <= 1.5 * off.objective
 
 
+def test_the_compensated_command_moves_a_sliding_spool_as_the_spool_without_friction():
+    # seed eq. 5 while the spool slides: its friction is +-f_hs, which a command f_hs / K_v
+    # larger in the sliding direction cancels; the NLP's stand-in is exactly +-f_hs there
+    # (beyond 1 + STAND_IN_ROUNDING / 2 of its band), so the rates agree to rounding
+    spool = _dynamic_spool_task().model.spool
+    free = dataclasses.replace(spool, hysteresis=0.0)
+    rng = np.random.default_rng(3)
+    w = 2e-3
+    for _ in range(50):
+        s, u = rng.uniform(-w, w), rng.uniform(-0.9, 0.9)
+        v = rng.choice([-1.0, 1.0]) * rng.uniform(0.2, 0.6)       # m/s, >> v_h = 1 mm/s
+        with_friction = spool.rates((s, v), u + spool.hysteresis / spool.gain * np.sign(v))
+        without = free.rates((s, v), u)
+        assert float(with_friction[1]) == pytest.approx(float(without[1]), rel=1e-9, abs=1e-6)
+    # uncompensated, the friction decelerates it by w_v^2 f_hs
+    off = float(spool.rates((0.0, 0.3), 0.0)[1]) - float(free.rates((0.0, 0.3), 0.0)[1])
+    assert off == pytest.approx(-spool.omega ** 2 * spool.hysteresis, rel=1e-9)
+
+
 def test_continuation_is_refused_below_one():
     with pytest.raises(orv_ocp.ProblemError, match=r"\[ocp\] continuation must be between 1 and 1e4"):
         _dynamic_spool_task(continuation=0.5)
@@ -374,11 +393,18 @@ def test_an_unverified_continued_optimum_falls_back_to_the_plain_first_solve():
     task = _dynamic_spool_task()
     sol = solve_verified(task)
     names = [a["attempt"] for a in sol.stats["strategy"]["attempts"]]
+    # (between them, the continuation's other route: the spool without friction, then the
+    # problem's own NLP from that optimum, its commands compensated)
     assert names == ["continuation: stand-ins x10"] + [
         f"continuation: stiction {x:g}" for x in strategy.STICTION_STEPS[:-1]] + [
-        "first, from the continuation", "without the continuation: first"]
+        "first, from the continuation",
+        f"{strategy.COMPENSATED}continuation: without friction",
+        f"{strategy.COMPENSATED}first, from the compensated optimum without friction",
+        "without the continuation: first"]
     attempts = sol.stats["strategy"]["attempts"]
     assert not any(a["verified"] for a in attempts)
+    # whichever is returned, it is an optimum of the problem's own friction stand-in
+    assert sol.task.model.spool.hysteresis == task.problem.valve.hysteresis
     # the best of the continuation's steps (by the replay) or the plain path's
     assert sol.objective in [a["objective"] for a in attempts[1:]]
 
