@@ -274,20 +274,8 @@ def _compensated_route(task: Task, solver: Solver, log: list, options) -> Soluti
     pressures widened where IPOPT calls it infeasible, as a failed first solve is restarted);
     then the problem's own NLP started near that optimum, its commands compensated
     (:func:`compensated`). That solution, or None where either does not converge."""
-    settings, label = task.settings, ""
-
-    def free_solve():
-        free_task = build_task(task.problem, dataclasses.replace(settings, friction=0.0))
-        free = Solver(free_task, options=options, compiler=False).solve(verify=False)
-        # (not replayed: it is no optimum of the problem's own model, and never returned)
-        log.append({**_entry(f"continuation: without friction{label}", free), "verified": False})
-        return free
-
-    free = free_solve()
-    wider = _widened(settings, task.model)
-    if free.stats["return_status"] == "Infeasible_Problem_Detected" and wider:
-        settings, label = wider[0], f", {wider[1]}"
-        free = free_solve()
+    free, settings, label = _first_nlp(task, options, log, {"friction": 0.0},
+                                       "continuation: without friction")
     if free.stats["return_status"] not in SUCCESS:
         return None
     own = solver if settings is task.settings else Solver(build_task(task.problem, settings),
@@ -317,31 +305,14 @@ def compensated(free: Solution, solver: Solver) -> np.ndarray:
 
 
 def _stiction_steps(task: Task, solver: Solver, log: list, options) -> Solution | None:
-    """The continuation's other route: the NLP with the friction stand-in ``[ocp]
+    """The continuation's first route: the NLP with the friction stand-in ``[ocp]
     continuation`` times wider and without its stiction, from the feedforward; then at the
     problem's width with the stiction raised in ``STICTION_STEPS``, each started near the last
     converged optimum (the first from the feedforward where the wide NLP failed), until one
     verifies or one fails to converge; the best of them (:func:`_rank`), or None."""
     factor = task.settings.continuation
-    settings, label = task.settings, ""
-
-    def wide_solve():
-        wide_task = build_task(task.problem, dataclasses.replace(settings, widen=factor))
-        # uncompiled: as fast as compiled on these first solves (its functions are a small
-        # share of the time), without the compile (0.1 to 0.35 s for each of 7 battery cases)
-        wide = Solver(wide_task, options=options, compiler=False).solve(verify=False)
-        # (not replayed: it is no optimum of the problem's own model, and never returned)
-        log.append({**_entry(f"continuation: stand-ins x{factor:g}{label}", wide),
-                    "verified": False})
-        return wide
-
-    wide = wide_solve()
-    wider = _widened(settings, task.model)
-    if wide.stats["return_status"] == "Infeasible_Problem_Detected" and wider:
-        # as a failed first solve is restarted: the pressures beyond tank and supply (battery
-        # case 009, a 5-unit ORV on a spring: infeasible within the default bounds)
-        settings, label = wider[0], f", {wider[1]}"
-        wide = wide_solve()
+    wide, settings, label = _first_nlp(task, options, log, {"widen": factor},
+                                       f"continuation: stand-ins x{factor:g}")
     # (where the wide NLP fails, the steps start from the feedforward: a start whose spools
     # stick, at stiction 1, is flat)
     latest = wide if wide.stats["return_status"] in SUCCESS else None
@@ -364,6 +335,31 @@ def _stiction_steps(task: Task, solver: Solver, log: list, options) -> Solution 
         if step.success:
             break
     return best
+
+
+def _first_nlp(task: Task, options, log: list, change: dict, name: str):
+    """The continuation's first NLP: ``task``'s settings with ``change`` (the friction
+    stand-in widened, or the friction removed), from the feedforward; uncompiled (as fast as
+    compiled on these first solves, whose functions are a small share of the time, without the
+    compile: 0.1 to 0.35 s for each of 7 battery cases) and not replayed (it is no optimum of
+    the problem's own model, and never returned). Where IPOPT calls it infeasible, solved again
+    with the pressures beyond tank and supply, as a failed first solve is restarted (battery
+    case 009, a 5-unit ORV on a spring: infeasible within the default bounds). Returns it, the
+    settings the steps after it keep (their pressures widened or not) and their label."""
+    settings, label = task.settings, ""
+
+    def attempt():
+        first = Solver(build_task(task.problem, dataclasses.replace(settings, **change)),
+                       options=options, compiler=False).solve(verify=False)
+        log.append({**_entry(f"{name}{label}", first), "verified": False})
+        return first
+
+    first = attempt()
+    wider = _widened(settings, task.model)
+    if first.stats["return_status"] == "Infeasible_Problem_Detected" and wider:
+        settings, label = wider[0], f", {wider[1]}"
+        first = attempt()
+    return first, settings, label
 
 
 def _refined(coarse: Solution, finer, name: str, log: list, options) -> Solution:
