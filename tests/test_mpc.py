@@ -121,6 +121,7 @@ def test_c_library_in_the_loop_tracks_as_the_virtual_machine(generated, closed_l
     np.testing.assert_allclose(run.controls, closed_loop.controls, rtol=1e-6, atol=1e-9)
 
 
+@pytest.mark.slow      # (about a minute: it builds and compiles its own C step)
 def test_the_c_step_returns_where_its_qp_ends_unconverged(tmp_path):
     # a new user's 2-unit MVS: at these inputs qrqp ends unconverged; CasADi's step takes its
     # iterate (within the bounds: qp_ok 1), while the C as CasADi writes it failed the whole

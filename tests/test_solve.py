@@ -69,7 +69,7 @@ def test_energy_books_close_and_agree_with_the_replay(name, request):
     assert abs(sol.verification["supply_energy_difference"]) < 0.03
 
 
-@pytest.mark.parametrize("spool", ["ideal", "dynamic"])
+@pytest.mark.parametrize("spool", ["ideal", pytest.param("dynamic", marks=pytest.mark.slow)])
 def test_the_replays_tolerances_are_far_inside_the_verification_tolerance(min_energy, spool):
     # the verification replay (REPLAY_RTOL, REPLAY_ATOL) against one at 1e-10 / 1e-11: the
     # states within 1e-4 (scaled; verify_tolerance is 0.1), the energy books within 1e-5
