@@ -158,10 +158,10 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
                 sol = latest
     if continued and not sol.success and not beaten and not task.settings.compensated:
         # the stiction steps' optimum, refined, did not verify: the continuation's other route,
-        # from the spool without friction (first, it verified 2 of 13 battery cases' optima
-        # 40 to 600x worse than the stiction steps' own, and cost 007 its verification; after
-        # them it verified 012, which they left unverified at 300 s: benchmarks/README.md,
-        # session q)
+        # from the spool without friction (as the first route, it verified 3 of 13 battery
+        # cases' optima 40 to 600x worse than the stiction steps' own, and cost 007 its
+        # verification; after them it verified 025 in 249 s, where they alone were cut off at
+        # 300 s: benchmarks/README.md, session q)
         route = dataclasses.replace(task, settings=dataclasses.replace(task.settings,
                                                                        compensated=True))
         other = solve_verified(route, options=options, solver=solver)
