@@ -39,6 +39,7 @@ KINDS = (
     ("refinement, free controls", lambda n: n.startswith("refinement") and "(free controls)" in n),
     ("refinement, held controls", lambda n: n.startswith("refinement")),
     ("band penalty raised", lambda n: n.startswith("band penalty")),
+    ("restart: spools rescaled", lambda n: n.startswith("restart: spools scaled")),
     ("restart", lambda n: n.startswith(("restart", "elastic band"))),
 )
 #: attempt-name prefix: the kind's prefix

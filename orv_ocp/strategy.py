@@ -11,7 +11,9 @@ unverified runs the plain strategy too; the best result is returned. Then three 
 wrong on problems nobody tuned, and each has its remedy here:
 
 * IPOPT fails (restoration failure, iteration limit, infeasibility) from the feedforward
-  guess. A min-energy task's force band is made elastic (:data:`~orv_ocp.tasks.BAND_PENALTY`):
+  guess. First, the NLP with the spools' states scaled ``SPOOL_RESCALE`` times smaller (an
+  oversized valve meters through openings far below its port width, the spools' scale). A
+  min-energy task's force band is made elastic (:data:`~orv_ocp.tasks.BAND_PENALTY`):
   that problem always has a solution, the same where the band can hold, and where it cannot,
   the least-violating trajectory, reported as infeasible with by how much and when the band is
   missed (the penalty raised ``PENALTY_STEPS`` times first, so a multiplier above it cannot
@@ -57,7 +59,7 @@ import numpy as np
 
 from .simulate import interval_errors
 from .solve import SUCCESS, Solution, Solver
-from .tasks import BAND_PENALTY, Task, build_task, parse_settings
+from .tasks import BAND_PENALTY, SPOOL_SCALE_RANGE, Task, build_task, parse_settings
 from .validity import atmosphere
 
 #: Each flagged interval becomes this many equal ones.
@@ -74,6 +76,10 @@ VACUUM_FLOOR = 0.01
 LOWER_FACTOR = 10.0
 #: The elastic band's penalty is raised this many times, by this factor, while it is missed.
 PENALTY_STEPS, PENALTY_STEP = 2, 100.0
+#: A failed first solve's first restart scales the spools' states by this times the task's
+#: ``[ocp] spool_scale`` (:func:`_restarts`; benchmarks/README.md, "The spool's scale in the
+#: NLP").
+SPOOL_RESCALE = 0.1
 #: An interval whose own (local) error exceeds this fraction of the tolerance is refined.
 LOCAL_FRACTION = 0.25
 #: The attempts of the continuation's route from the spool without friction, where it follows
@@ -428,16 +434,24 @@ def _restarts(task: Task) -> list[tuple[str, object, bool, bool]]:
     the problem leaves a pressure bound unset, the unit pressures are widened beyond tank and
     supply (:func:`_wider_pressures`: the default bounds, 2 % beyond them, are no physical
     limit: a closed unit that the load compresses rises above supply, one it stretches falls
-    below tank). Last, the other start. Each: (name, settings, whether the OCP must be built
-    again (only the guess differs otherwise), whether it runs only after an infeasible one)."""
+    below tank). Last, the other start. First of all, the spools' NLP scale ``SPOOL_RESCALE``
+    times their own (``[ocp] spool_scale``; a min-energy band elastic there too): an oversized
+    valve meters through openings far below its port width, and, scaled by it, IPOPT wandered
+    to its iteration limit on battery cases a tenth of that scale solved in 18 to 217
+    iterations. Each: (name, settings, whether the OCP must be built again (only the guess
+    differs otherwise), whether it runs only after an infeasible one)."""
     s = task.settings
     out = []
     band = ""
     elastic = _elastic(s, task)
     if elastic:
         s, band = elastic
-        out.append((band, s, True, False))
     also = f", {band}" if band else ""
+    scale = max(SPOOL_RESCALE * s.spool_scale, SPOOL_SCALE_RANGE[0])
+    out.append((f"restart: spools scaled by {scale:g} of their own{also}",
+                dataclasses.replace(s, spool_scale=scale), True, False))
+    if elastic:
+        out.append((band, s, True, False))
     wider = _widened(s, task.model)
     if wider:
         out.append((f"restart: {wider[1]}{also}", wider[0], True, True))

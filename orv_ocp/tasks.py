@@ -52,6 +52,11 @@ BAND_PENALTY = 1e4
 #: width from that optimum (benchmarks/README.md, "Continuation on the hysteresis smoothing",
 #: and session o).
 CONTINUATION = 10.0
+#: [ocp] spool_scale's default: the model's own scales (benchmarks/README.md, "The spool's
+#: scale in the NLP": 0.1 verified two of seed 7's ideal-spool battery cases that ran out of
+#: time at 1, and lost one verified case in each of seeds 1 and 7)
+SPOOL_SCALE = 1.0
+SPOOL_SCALE_RANGE, SPOOL_SCALE_RULE = (1e-6, 1.0), "between 1e-6 and 1"
 #: A slack above this (in force scales) means the band did not hold.
 BAND_SLACK_LIMIT = 1e-5
 
@@ -115,6 +120,10 @@ class OCPSettings:
     #: battery's 23 tracking cases, by up to 280x, and higher ones on 6, at the same median
     #: time: not the default (benchmarks/README.md, "Objective scale")
     objective_scale: float = 1.0
+    #: the NLP's scale of the spools' states, as a fraction of their own (the port width w,
+    #: and w w_v for a dynamic spool's velocity; :func:`nlp_state_scale`): an oversized valve
+    #: meters through openings far below w. The replay's deviation keeps the model's scales.
+    spool_scale: float = SPOOL_SCALE
 
 
 #: Every key an ``[ocp]`` table may hold.
@@ -202,6 +211,9 @@ def parse_settings(problem: Problem, table: dict | None = None) -> OCPSettings:
                                   rule=lambda f: CONTINUATION_RANGE[0] <= f <= CONTINUATION_RANGE[1],
                                   rule_text="between 1 and 1e4"),
         objective_scale=sec.positive("objective_scale", "dimensionless", 1.0),
+        spool_scale=sec.quantity("spool_scale", "dimensionless", SPOOL_SCALE,
+                                 rule=lambda f: SPOOL_SCALE_RANGE[0] <= f <= SPOOL_SCALE_RANGE[1],
+                                 rule_text=SPOOL_SCALE_RULE),
     )
     sec.done()
     return settings
@@ -246,6 +258,8 @@ def check_settings(s: OCPSettings, problem: Problem) -> None:
         refuse("opening_smoothing", s.opening_smoothing, SMOOTHING_RULE)
     if not CONTINUATION_RANGE[0] <= number("continuation") <= CONTINUATION_RANGE[1]:
         refuse("continuation", s.continuation, "between 1 and 1e4")
+    if not SPOOL_SCALE_RANGE[0] <= number("spool_scale") <= SPOOL_SCALE_RANGE[1]:
+        refuse("spool_scale", s.spool_scale, SPOOL_SCALE_RULE)
     for key in ("pressure_min", "pressure_max"):
         if getattr(s, key) is not None:
             number(key)
@@ -457,7 +471,7 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
 
     z_lb, z_ub = _bounds(model.algebraics, s)
     ocp = OptimalControlProblem(
-        ode=model.ode, lagrange=lagrange, horizon=s.horizon, x_scale=model.state_scale.copy(),
+        ode=model.ode, lagrange=lagrange, horizon=s.horizon, x_scale=nlp_state_scale(model, s.spool_scale),
         u_scale=u_scale, x_lb=x_lb, x_ub=x_ub, u_lb=u_lb, u_ub=u_ub, r_size=1,
         rate_weight=cost.rate_weight_per_control,
         path=path, path_lb=path_lb, path_ub=path_ub, path_penalty=path_penalty, terminal=terminal,
@@ -468,6 +482,13 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
     x0 = initial_state(model, s)
     _check_start(model, s, x0, (x_lb, x_ub), (z_lb, z_ub))
     return Task(problem, s, model, ocp, x0, energy_scale, flow)
+
+
+def nlp_state_scale(model: BundleModel, spool_scale: float) -> np.ndarray:
+    """The NLP's state scales: the model's own (SI), the spools' states times ``spool_scale``."""
+    scale = model.state_scale.copy()
+    scale[:model.valve.spools * len(model.spool.states_per_spool)] *= spool_scale
+    return scale
 
 
 def _check_start(model: BundleModel, s: OCPSettings, x0: np.ndarray, x_bounds: tuple,

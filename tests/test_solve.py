@@ -151,6 +151,63 @@ def test_the_objective_scale_is_what_ipopt_measures_the_objective_against():
         orv_ocp.from_dict(raw, source=source)
 
 
+def test_the_spool_scale_scales_the_nlps_spool_states_only():
+    for name in ("orv_force_tracking", "mvs_force_tracking"):
+        problem = orv_ocp.load(PROBLEMS / f"{name}.toml")
+        task = build_task(problem)
+        model = task.model
+        spools = model.valve.spools * len(model.spool.states_per_spool)
+        assert task.settings.spool_scale == 1.0
+        np.testing.assert_array_equal(task.ocp.x_scale, model.state_scale)
+        scaled = build_task(problem, dataclasses.replace(task.settings, spool_scale=0.1))
+        np.testing.assert_allclose(scaled.ocp.x_scale[:spools], 0.1 * model.state_scale[:spools])
+        np.testing.assert_array_equal(scaled.ocp.x_scale[spools:], model.state_scale[spools:])
+        np.testing.assert_array_equal(scaled.model.state_scale, model.state_scale)
+        assert model.state_scale[0] == problem.valve.port_width     # the replay's scale: w
+    dynamic = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")
+    raw = copy.deepcopy(dynamic.raw)
+    raw["valve"]["spool"] = "dynamic"
+    raw["ocp"]["spool_scale"] = 0.25
+    task = build_task(orv_ocp.from_dict(raw, source=dynamic.source))
+    w, omega = dynamic.valve.port_width, task.model.spool.omega
+    np.testing.assert_allclose(task.ocp.x_scale[:2], [0.25 * w, 0.25 * w * omega])
+
+
+@pytest.mark.parametrize("value, shown", [(0.0, "0"), (2.0, "2"), (-0.1, "-0.1")])
+def test_a_spool_scale_out_of_its_range_is_refused(value, shown):
+    problem = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")
+    raw = copy.deepcopy(problem.raw)
+    raw["ocp"]["spool_scale"] = value
+    with pytest.raises(orv_ocp.ProblemError,
+                       match=rf"\[ocp\] spool_scale must be between 1e-6 and 1 \(got {shown}"):
+        orv_ocp.from_dict(raw, source=problem.source)
+    settings = dataclasses.replace(parse_settings(problem), spool_scale=value)
+    with pytest.raises(orv_ocp.ProblemError, match=r"\[ocp\] spool_scale must be between"):
+        build_task(problem, settings)
+
+
+@pytest.mark.slow
+def test_scaled_by_the_port_width_ipopt_wanders_where_the_spool_scale_converges():
+    # battery case 026 of seed 7 (a 4-unit MVS, ideal spools, 38 L/min at 0.6 MPa, an
+    # isometric load, min energy over steps): its valves meter far below their port width.
+    # With the spools scaled by w (spool_scale 1), IPOPT reached its 1500-iteration limit
+    # from the feedforward when measured (and the strategy before its rescaled restart ran to
+    # 396 s, then called the band missed); at spool_scale 0.1 it converged in 18 iterations
+    # and verified
+    _, _, table = battery.generate(27, seed=7)[26]
+    assert (table["system"], table["units"], table["valve"]["spool"],
+            table["valve"]["rated_flow"], table["ocp"]["objective"]) == \
+        ("mvs", 4, "ideal", "38 L/min", "min-energy")
+    task = build_task(orv_ocp.from_dict(table))
+    assert task.settings.spool_scale == 1.0
+    scaled = Solver(build_task(task.problem, dataclasses.replace(task.settings,
+                                                                 spool_scale=0.1))).solve()
+    assert scaled.success and scaled.stats["iterations"] < 100
+    by_width = dataclasses.replace(task.settings, solver={"max_iter": 300})
+    wanders = Solver(build_task(task.problem, by_width)).solve()
+    assert wanders.stats["return_status"] not in SUCCESS
+
+
 @pytest.mark.slow
 def test_unscaled_ipopt_stops_far_above_the_tracking_optimum():
     # battery case 027 (seed 1: a 6-unit MVS, ideal spools, a sine on a 1 L/min valve): its

@@ -169,7 +169,8 @@ def test_a_failed_first_solve_is_restarted_from_the_other_guess():
     task = build_task(orv_ocp.load(PROBLEMS / "orv_force_tracking.toml"))
     sol = solve_verified(task, options={"max_iter": 3})
     names = [a["attempt"] for a in sol.stats["strategy"]["attempts"]]
-    assert names[:2] == ["first", "restart: static guess"]
+    assert names[:3] == ["first", "restart: spools scaled by 0.1 of their own",
+                         "restart: static guess"]
     assert not sol.success and sol.status.startswith("Maximum_Iterations_Exceeded")
 
 
@@ -270,12 +271,16 @@ def test_restarts_keep_a_band_elastic_and_widen_pressures_only_after_an_infeasib
     task = build_task(orv_ocp.from_dict(raw))
     restarts = _restarts(task)
     names = [r[0] for r in restarts]
-    assert names[0].startswith("elastic band") and names[1].startswith("restart: pressures from")
-    assert names[2].startswith("restart: static guess")
-    # every restart of a min-energy task keeps the band elastic; only the widening waits for an
-    # infeasible NLP; each restart with other settings than the task's is built again
+    assert names[0] == "restart: spools scaled by 0.1 of their own, elastic band (penalty 10000)"
+    assert names[1].startswith("elastic band") and names[2].startswith("restart: pressures from")
+    assert names[3].startswith("restart: static guess")
+    # the first rescales the spools (only); every restart of a min-energy task keeps the band
+    # elastic; only the widening waits for an infeasible NLP; each restart with other settings
+    # than the task's is built again
+    assert restarts[0][1] == dataclasses.replace(restarts[1][1], spool_scale=0.1)
+    assert all(r[1].spool_scale == 1.0 for r in restarts[1:])
     assert all(r[1].band_penalty == BAND_PENALTY for r in restarts)
-    assert [r[3] for r in restarts] == [False, True, False]
+    assert [r[3] for r in restarts] == [False, False, True, False]
     assert all(r[2] for r in restarts)
     m = task.model
     low, high = _wider_pressures(m)
@@ -284,16 +289,20 @@ def test_restarts_keep_a_band_elastic_and_widen_pressures_only_after_an_infeasib
     # a liquid's closed unit stretched by the load falls below tank, but not below absolute 0
     assert low == pytest.approx(max(m.tank_pressure - 2 * span, (VACUUM_FLOOR - 1) * atmosphere(m)))
     assert -atmosphere(m) < low < m.tank_pressure - 0.02 * span
-    widened = restarts[1][1]
+    widened = restarts[2][1]
     assert (widened.pressure_min, widened.pressure_max) == (low, high)
     # a bound the problem sets stays; the track task restarts from the other guess unrebuilt
     raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_force_tracking.toml").raw)
     raw["ocp"]["pressure_max"] = "0.7 MPa"
     track = build_task(orv_ocp.from_dict(raw))
     r = _restarts(track)
-    assert [x[0].split(":")[0] for x in r] == ["restart", "restart"]
-    assert r[0][1].pressure_max == pytest.approx(0.7e6) and r[0][1].pressure_min == pytest.approx(low)
-    assert r[1][2] is False and r[1][1].pressure_max == pytest.approx(0.7e6)
+    assert [x[0].split(":")[0] for x in r] == ["restart", "restart", "restart"]
+    assert r[0][1].spool_scale == 0.1 and r[0][1].band_penalty == 0.0
+    assert r[1][1].pressure_max == pytest.approx(0.7e6) and r[1][1].pressure_min == pytest.approx(low)
+    assert r[2][2] is False and r[2][1].pressure_max == pytest.approx(0.7e6)
+    # a spool scale the problem sets is rescaled from there
+    raw["ocp"]["spool_scale"] = 0.05
+    assert _restarts(build_task(orv_ocp.from_dict(raw)))[0][1].spool_scale == pytest.approx(0.005)
 
 
 def test_a_missed_band_the_replay_does_not_confirm_says_so():
