@@ -137,7 +137,10 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
             infeasible |= retry.stats["return_status"] == "Infeasible_Problem_Detected"
             if _rank(retry) < _rank(sol):
                 sol = retry
-            if sol.success:
+            rescaled = other.spool_scale != task.settings.spool_scale
+            if sol.success or (rescaled and retry.stats["return_status"] in SUCCESS):
+                # (a converged optimum of the rescaled NLP is one of the problem's own, as the
+                # other restarts' would be: it is refined, not solved again from other starts)
                 break
     chosen = _to_refine(sol, candidates)
     coarse = _hold_the_band(chosen, log, options)
