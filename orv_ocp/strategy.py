@@ -437,24 +437,23 @@ def _restarts(task: Task) -> list[tuple[str, object, bool, bool]]:
     the problem leaves a pressure bound unset, the unit pressures are widened beyond tank and
     supply (:func:`_wider_pressures`: the default bounds, 2 % beyond them, are no physical
     limit: a closed unit that the load compresses rises above supply, one it stretches falls
-    below tank). Last, the other start. First of all, the spools' NLP scale ``SPOOL_RESCALE``
-    times their own (``[ocp] spool_scale``; a min-energy band elastic there too): an oversized
-    valve meters through openings far below its port width, and, scaled by it, IPOPT wandered
-    to its iteration limit on battery cases a tenth of that scale solved in 18 to 217
-    iterations. Each: (name, settings, whether the OCP must be built again (only the guess
+    below tank). Last, the other start. First of all, the task itself with the spools' NLP
+    scale ``SPOOL_RESCALE`` times their own (``[ocp] spool_scale``; a band kept hard: what it
+    cures is the scaling, not a band that cannot hold): an oversized valve meters through
+    openings far below its port width, and, scaled by it, IPOPT wandered to its iteration
+    limit on battery cases a tenth of that scale solved in 18 to 217 iterations (where the
+    band was elastic, case 026 of seed 7 converged in 18 too, but its replay left the band). Each: (name, settings, whether the OCP must be built again (only the guess
     differs otherwise), whether it runs only after an infeasible one)."""
     s = task.settings
-    out = []
+    scale = max(SPOOL_RESCALE * s.spool_scale, SPOOL_SCALE_RANGE[0])
+    out = [(f"restart: spools scaled by {scale:g} of their own",
+            dataclasses.replace(s, spool_scale=scale), True, False)]
     band = ""
     elastic = _elastic(s, task)
     if elastic:
         s, band = elastic
-    also = f", {band}" if band else ""
-    scale = max(SPOOL_RESCALE * s.spool_scale, SPOOL_SCALE_RANGE[0])
-    out.append((f"restart: spools scaled by {scale:g} of their own{also}",
-                dataclasses.replace(s, spool_scale=scale), True, False))
-    if elastic:
         out.append((band, s, True, False))
+    also = f", {band}" if band else ""
     wider = _widened(s, task.model)
     if wider:
         out.append((f"restart: {wider[1]}{also}", wider[0], True, True))

@@ -271,15 +271,15 @@ def test_restarts_keep_a_band_elastic_and_widen_pressures_only_after_an_infeasib
     task = build_task(orv_ocp.from_dict(raw))
     restarts = _restarts(task)
     names = [r[0] for r in restarts]
-    assert names[0] == "restart: spools scaled by 0.1 of their own, elastic band (penalty 10000)"
+    assert names[0] == "restart: spools scaled by 0.1 of their own"
     assert names[1].startswith("elastic band") and names[2].startswith("restart: pressures from")
     assert names[3].startswith("restart: static guess")
-    # the first rescales the spools (only); every restart of a min-energy task keeps the band
-    # elastic; only the widening waits for an infeasible NLP; each restart with other settings
-    # than the task's is built again
-    assert restarts[0][1] == dataclasses.replace(restarts[1][1], spool_scale=0.1)
+    # the first rescales the spools (only: its band stays hard); every other restart of a
+    # min-energy task makes the band elastic; only the widening waits for an infeasible NLP;
+    # each restart with other settings than the task's is built again
+    assert restarts[0][1] == dataclasses.replace(task.settings, spool_scale=0.1)
     assert all(r[1].spool_scale == 1.0 for r in restarts[1:])
-    assert all(r[1].band_penalty == BAND_PENALTY for r in restarts)
+    assert all(r[1].band_penalty == BAND_PENALTY for r in restarts[1:])
     assert [r[3] for r in restarts] == [False, False, True, False]
     assert all(r[2] for r in restarts)
     m = task.model
