@@ -80,6 +80,8 @@ PENALTY_STEPS, PENALTY_STEP = 2, 100.0
 #: ``[ocp] spool_scale`` (:func:`_restarts`; benchmarks/README.md, "The spool's scale in the
 #: NLP").
 SPOOL_RESCALE = 0.1
+#: When a restart runs (:func:`_restarts`).
+ALWAYS, AFTER_INFEASIBLE, UNLESS_INFEASIBLE = "always", "after infeasible", "unless infeasible"
 #: An interval whose own (local) error exceeds this fraction of the tolerance is refined.
 LOCAL_FRACTION = 0.25
 #: The attempts of the continuation's route from the spool without friction, where it follows
@@ -126,8 +128,9 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
             and not task.settings.compensated):
         # (the continuation's steps count: an NLP they call infeasible is this one widened)
         infeasible = any(a["status"] == "Infeasible_Problem_Detected" for a in log)
-        for name, other, rebuild, after_infeasible in _restarts(task):
-            if after_infeasible and not infeasible:
+        for name, other, rebuild, when in _restarts(task):
+            if (when == AFTER_INFEASIBLE and not infeasible) or (when == UNLESS_INFEASIBLE
+                                                                 and infeasible):
                 continue
             retry_task = (build_task(task.problem, other) if rebuild
                           else dataclasses.replace(task, settings=other))
@@ -429,7 +432,7 @@ def _hold_the_band(sol: Solution, log: list, options) -> Solution:
     return sol
 
 
-def _restarts(task: Task) -> list[tuple[str, object, bool, bool]]:
+def _restarts(task: Task) -> list[tuple[str, object, bool, str]]:
     """The restarts after a failed first solve, in order (the first that verifies ends them).
     A min-energy band is made elastic in all of them: that problem always has a solution where
     the dynamics can hold, and says how far the band is missed where it cannot (an exact
@@ -442,24 +445,28 @@ def _restarts(task: Task) -> list[tuple[str, object, bool, bool]]:
     cures is the scaling, not a band that cannot hold): an oversized valve meters through
     openings far below its port width, and, scaled by it, IPOPT wandered to its iteration
     limit on battery cases a tenth of that scale solved in 18 to 217 iterations (where the
-    band was elastic, case 026 of seed 7 converged in 18 too, but its replay left the band). Each: (name, settings, whether the OCP must be built again (only the guess
-    differs otherwise), whether it runs only after an infeasible one)."""
+    band was elastic, case 026 of seed 7 converged in 18 too, but its replay left the band);
+    not once IPOPT has called an NLP infeasible (a band that cannot hold: battery cases 000
+    and 008 of seeds 1 and 7 paid 29 and 31 s for it, infeasible again). Each: (name,
+    settings, whether the OCP must be built again (only the guess differs otherwise), when it
+    runs: ``ALWAYS``, ``AFTER_INFEASIBLE`` (only once an attempt ended where IPOPT called
+    the NLP infeasible) or ``UNLESS_INFEASIBLE``)."""
     s = task.settings
     scale = max(SPOOL_RESCALE * s.spool_scale, SPOOL_SCALE_RANGE[0])
     out = [(f"restart: spools scaled by {scale:g} of their own",
-            dataclasses.replace(s, spool_scale=scale), True, False)]
+            dataclasses.replace(s, spool_scale=scale), True, UNLESS_INFEASIBLE)]
     band = ""
     elastic = _elastic(s, task)
     if elastic:
         s, band = elastic
-        out.append((band, s, True, False))
+        out.append((band, s, True, ALWAYS))
     also = f", {band}" if band else ""
     wider = _widened(s, task.model)
     if wider:
-        out.append((f"restart: {wider[1]}{also}", wider[0], True, True))
+        out.append((f"restart: {wider[1]}{also}", wider[0], True, AFTER_INFEASIBLE))
     other = dataclasses.replace(s, feedforward=not s.feedforward)
     out.append(("restart: " + ("feedforward" if other.feedforward else "static guess") + also,
-                other, bool(band), False))
+                other, bool(band), ALWAYS))
     return out
 
 

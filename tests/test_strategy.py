@@ -262,7 +262,8 @@ def test_the_restart_refined_is_the_converged_one_of_lowest_objective():
 
 
 def test_restarts_keep_a_band_elastic_and_widen_pressures_only_after_an_infeasible_nlp():
-    from orv_ocp.strategy import BAND_PENALTY, VACUUM_FLOOR, _restarts, _wider_pressures
+    from orv_ocp.strategy import (AFTER_INFEASIBLE, ALWAYS, BAND_PENALTY, UNLESS_INFEASIBLE,
+                                  VACUUM_FLOOR, _restarts, _wider_pressures)
     from orv_ocp.validity import atmosphere
 
     raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_min_energy.toml").raw)
@@ -280,7 +281,7 @@ def test_restarts_keep_a_band_elastic_and_widen_pressures_only_after_an_infeasib
     assert restarts[0][1] == dataclasses.replace(task.settings, spool_scale=0.1)
     assert all(r[1].spool_scale == 1.0 for r in restarts[1:])
     assert all(r[1].band_penalty == BAND_PENALTY for r in restarts[1:])
-    assert [r[3] for r in restarts] == [False, False, True, False]
+    assert [r[3] for r in restarts] == [UNLESS_INFEASIBLE, ALWAYS, AFTER_INFEASIBLE, ALWAYS]
     assert all(r[2] for r in restarts)
     m = task.model
     low, high = _wider_pressures(m)
@@ -433,6 +434,9 @@ def test_an_nlp_ipopt_calls_infeasible_is_reported_failed_with_where_it_stopped(
     stuck = sum(a["status"] == "Infeasible_Problem_Detected" for a in attempts)
     assert f"in {stuck} of {len(attempts)} attempts" in note and "force band elastic" in note
     assert "end value of velocity at t = 2 s" in note and "no proof" in note
+    # an NLP IPOPT called infeasible is not rescaled: the spools' scale cures no infeasibility
+    assert attempts[0]["status"] == "Infeasible_Problem_Detected"
+    assert not any(a["attempt"].startswith("restart: spools scaled") for a in attempts)
     # a converged solve carries neither
     ok = orv_ocp.solve(orv_ocp.load(PROBLEMS / "orv_min_energy.toml"))
     assert ok.success and "worst_violation" not in ok.stats
