@@ -454,7 +454,8 @@ def _restarts(task: Task) -> list[tuple[str, object, bool, str]]:
     s = task.settings
     scale = max(SPOOL_RESCALE * s.spool_scale, SPOOL_SCALE_RANGE[0])
     out = [(f"restart: spools scaled by {scale:g} of their own",
-            dataclasses.replace(s, spool_scale=scale), True, UNLESS_INFEASIBLE)]
+            dataclasses.replace(s, spool_scale=scale), True, UNLESS_INFEASIBLE)
+           ] if scale < s.spool_scale else []       # (none below the range's floor)
     band = ""
     elastic = _elastic(s, task)
     if elastic:

@@ -304,6 +304,9 @@ def test_restarts_keep_a_band_elastic_and_widen_pressures_only_after_an_infeasib
     # a spool scale the problem sets is rescaled from there
     raw["ocp"]["spool_scale"] = 0.05
     assert _restarts(build_task(orv_ocp.from_dict(raw)))[0][1].spool_scale == pytest.approx(0.005)
+    raw["ocp"]["spool_scale"] = 1e-6      # the floor: no rescaled restart
+    assert [x[0].split(":")[0] for x in _restarts(build_task(orv_ocp.from_dict(raw)))] == \
+        ["restart", "restart"]
 
 
 def test_a_missed_band_the_replay_does_not_confirm_says_so():
