@@ -482,6 +482,7 @@ def test_mpc_and_codegen_commands(tmp_path):
     assert first == pytest.approx(example["outputs"]["u"][0], rel=1e-6)
 
 
+@pytest.mark.slow  # (CI time: 30 to 63 s on a slow machine)
 def test_codegen_leaves_no_earlier_build_beside_new_sources(tmp_path, monkeypatch):
     # a --no-compile run (or a failed build) into a folder of an earlier build kept its
     # libmpc_step.so: another problem's controller beside these sources

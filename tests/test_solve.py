@@ -267,6 +267,7 @@ def _small(**ocp):
     return t
 
 
+@pytest.mark.slow  # (CI time: 30 to 63 s on a slow machine)
 def test_dynamic_spool_solves_and_its_replay_converges_with_the_grid():
     # the servo spool (200 Hz) is faster than a 25 ms interval: the replay shows it, and the
     # deviation shrinks when the grid is refined
@@ -533,6 +534,7 @@ def test_of_confirmed_band_misses_the_smallest_is_returned():
         min(float(a["status"].split("misses it by up to ")[1].split(" N")[0]) for a in misses.values()), rel=1e-3)
 
 
+@pytest.mark.slow  # (CI time: 30 to 63 s on a slow machine)
 def test_a_pressure_sitting_at_a_default_bound_is_said_so():
     # a dynamic-spool ORV: while unit 2 de-recruits, the plate squeezes unit 1 against its
     # part-open supply port and the default pressure_max (supply + 2 %) holds it (17.6 N rms,

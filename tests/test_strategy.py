@@ -309,6 +309,7 @@ def test_restarts_keep_a_band_elastic_and_widen_pressures_only_after_an_infeasib
         ["restart", "restart"]
 
 
+@pytest.mark.slow  # (CI time: 30 to 63 s on a slow machine)
 def test_a_missed_band_the_replay_does_not_confirm_says_so():
     # the same impossible step through a 200 Hz servo spool on 20 ms intervals, not refined:
     # the least-violating trajectory is the collocation's, not the plant's, and the status says so
