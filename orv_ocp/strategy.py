@@ -11,8 +11,9 @@ unverified runs the plain strategy too; the best result is returned. Then three 
 wrong on problems nobody tuned, and each has its remedy here:
 
 * IPOPT fails (restoration failure, iteration limit, infeasibility) from the feedforward
-  guess. First, the NLP with the spools' states scaled ``SPOOL_RESCALE`` times smaller (an
-  oversized valve meters through openings far below its port width, the spools' scale). A
+  guess. First (unless IPOPT called it infeasible), the NLP with the spools' states scaled
+  ``SPOOL_RESCALE`` times smaller (an oversized valve meters through openings far below its
+  port width, the spools' scale); where that converges, it is refined. A
   min-energy task's force band is made elastic (:data:`~orv_ocp.tasks.BAND_PENALTY`):
   that problem always has a solution, the same where the band can hold, and where it cannot,
   the least-violating trajectory, reported as infeasible with by how much and when the band is
@@ -434,23 +435,23 @@ def _hold_the_band(sol: Solution, log: list, options) -> Solution:
 
 def _restarts(task: Task) -> list[tuple[str, object, bool, str]]:
     """The restarts after a failed first solve, in order (the first that verifies ends them).
-    A min-energy band is made elastic in all of them: that problem always has a solution where
-    the dynamics can hold, and says how far the band is missed where it cannot (an exact
-    penalty: the same optimum where it can). Once IPOPT has called an NLP infeasible, and when
-    the problem leaves a pressure bound unset, the unit pressures are widened beyond tank and
+    First, the task itself with the spools' NLP scale ``SPOOL_RESCALE`` times its own (``[ocp]
+    spool_scale``): an oversized valve meters through openings far below its port width, and,
+    scaled by it, IPOPT wandered to its iteration limit on battery cases (016 and 026 of seed
+    7) that a tenth of that scale solved in 18 and 97 iterations. Its band stays hard (what it
+    cures is the scaling: with the band elastic, 026 converged too but its replay left the
+    band), and it does not run once IPOPT has called an NLP infeasible (a band that cannot
+    hold: cases 000 and 008 of seeds 1 and 7 paid 29 and 31 s for it, infeasible again). In
+    the others a min-energy band is made elastic: that problem always has a solution where the
+    dynamics can hold, and says how far the band is missed where it cannot (an exact penalty:
+    the same optimum where it can). Once IPOPT has called an NLP infeasible, and when the
+    problem leaves a pressure bound unset, the unit pressures are widened beyond tank and
     supply (:func:`_wider_pressures`: the default bounds, 2 % beyond them, are no physical
     limit: a closed unit that the load compresses rises above supply, one it stretches falls
-    below tank). Last, the other start. First of all, the task itself with the spools' NLP
-    scale ``SPOOL_RESCALE`` times their own (``[ocp] spool_scale``; a band kept hard: what it
-    cures is the scaling, not a band that cannot hold): an oversized valve meters through
-    openings far below its port width, and, scaled by it, IPOPT wandered to its iteration
-    limit on battery cases a tenth of that scale solved in 18 to 217 iterations (where the
-    band was elastic, case 026 of seed 7 converged in 18 too, but its replay left the band);
-    not once IPOPT has called an NLP infeasible (a band that cannot hold: battery cases 000
-    and 008 of seeds 1 and 7 paid 29 and 31 s for it, infeasible again). Each: (name,
-    settings, whether the OCP must be built again (only the guess differs otherwise), when it
-    runs: ``ALWAYS``, ``AFTER_INFEASIBLE`` (only once an attempt ended where IPOPT called
-    the NLP infeasible) or ``UNLESS_INFEASIBLE``)."""
+    below tank). Last, the other start. Each: (name, settings, whether the OCP must be built
+    again (only the guess differs otherwise), when it runs: ``ALWAYS``, ``AFTER_INFEASIBLE``
+    (only once an attempt ended where IPOPT called the NLP infeasible) or
+    ``UNLESS_INFEASIBLE``)."""
     s = task.settings
     scale = max(SPOOL_RESCALE * s.spool_scale, SPOOL_SCALE_RANGE[0])
     out = [(f"restart: spools scaled by {scale:g} of their own",
