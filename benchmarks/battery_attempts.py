@@ -35,6 +35,8 @@ KINDS = (
     ("continuation: stiction steps", lambda n: n.startswith("continuation: stiction")),
     ("continuation: stiction 1 (the problem's own)",
      lambda n: n.startswith("first, from the continuation")),
+    ("first solve, band elastic (beyond the valve)",
+     lambda n: n.startswith("first, elastic band")),
     ("first solve", lambda n: n.startswith("first")),
     ("refinement, free controls", lambda n: n.startswith("refinement") and "(free controls)" in n),
     ("refinement, held controls", lambda n: n.startswith("refinement")),

@@ -514,6 +514,10 @@ class Solver:
                 sol.status += (f"; the replay on the problem's own model deviates from that "
                                f"trajectory by {v['max_deviation']:.3g} (scaled, tolerance "
                                f"{v['tolerance']:g}): the miss is the collocation's")
+                if "replay_band_miss_N" in v:
+                    sol.status += (f"; under its controls the replay misses the band by up to "
+                                   f"{v['replay_band_miss_N']:.4g} N (t = "
+                                   f"{v['replay_band_miss_time']:.4g} s)")
             if ok and not v["passed"] and "reason" in v:
                 sol.success = False
                 sol.status = (f"unverified: {status}, but the replay on the problem's own model "
@@ -609,9 +613,12 @@ def verify_by_replay(sol: Solution, x0: np.ndarray, band: bool = True) -> dict:
                        energy_t={k: dense_books[n] for n, k in enumerate(ENERGY_KEYS)},
                        algebraics=dense_alg)
     found = physical_warnings(plant, max_spool_rate=task.problem.valve.max_spool_rate)
-    band_check = _band_on_replay(sol, force, peak) if band else {}
+    band_check = _band_on_replay(sol, force, peak)
     passed = bool(dev.max() <= tol and force_rms <= FORCE_RMS_LIMIT
-                  and band_check.get("band_held", True))
+                  and (not band or band_check.get("band_held", True)))
+    if not band and band_check:     # (a band the NLP misses: what the plant's force does)
+        band_check = {"replay_band_miss_N": band_check["band_miss_N"],
+                      "replay_band_miss_time": band_check["band_miss_time"]}
     return {
         "passed": passed,
         **band_check,

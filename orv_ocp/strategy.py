@@ -10,6 +10,10 @@ that optimum, its commands compensated: :func:`compensated`), and a force-tracki
 unverified runs the plain strategy too; the best result is returned. Then three things go
 wrong on problems nobody tuned, and each has its remedy here:
 
+* The reference asks for more flow than the valve passes (``Task.beyond_valve``, the sizing
+  checks' generous bounds): a min-energy band cannot hold, so the first solve makes it elastic
+  and its least-violating trajectory, the penalty raised as below, is the answer, reported
+  missed and not refined (:func:`_beyond_the_valve`).
 * IPOPT fails (restoration failure, iteration limit, infeasibility) from the feedforward
   guess. First (unless IPOPT called it infeasible), the NLP with the spools' states scaled
   ``SPOOL_RESCALE`` times smaller (an oversized valve meters through openings far below its
@@ -121,9 +125,14 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
         continued = sol is not None
     if sol is None and task.settings.compensated:
         return None             # (the caller's own attempts follow: the plain first solve)
+    beyond = None
+    if sol is None and warm_start is None and guess is None:
+        beyond = _beyond_the_valve(task)
+        if beyond:          # (a hard band the valve's flow cannot hold: IPOPT calls it infeasible)
+            task, solver = beyond[0], Solver(beyond[0], options=options)
     if sol is None:
         sol = solver.solve(warm_start=warm_start, guess=guess, near=near, copy=copy)
-        log.append(_entry("first", sol))
+        log.append(_entry("first" + (f", {beyond[1]}" if beyond else ""), sol))
     candidates = [sol]
     if (sol.stats["return_status"] not in SUCCESS and warm_start is None and guess is None
             and not task.settings.compensated):
@@ -142,9 +151,10 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
             if _rank(retry) < _rank(sol):
                 sol = retry
             rescaled = other.spool_scale != task.settings.spool_scale
-            if sol.success or (rescaled and retry.stats["return_status"] in SUCCESS):
+            if sol.success or ((rescaled or beyond) and retry.stats["return_status"] in SUCCESS):
                 # (a converged optimum of the rescaled NLP is one of the problem's own, as the
-                # other restarts' would be: it is refined, not solved again from other starts)
+                # other restarts' would be: it is refined, not solved again from other starts;
+                # beyond the valve, a converged least-violating trajectory is the answer)
                 break
     chosen = _to_refine(sol, candidates)
     coarse = _hold_the_band(chosen, log, options)
@@ -152,7 +162,9 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
         sol = coarse
     beaten = (beat is not None and sol.stats["return_status"] in SUCCESS and not sol.success
               and sol.objective > beat)
-    rounds = 0 if beaten else task.settings.refinements
+    # beyond the valve, a missed band is the valve's, not the grid's: no refinement holds it
+    missed = beyond is not None and coarse.status.startswith("infeasible")
+    rounds = 0 if beaten or missed else task.settings.refinements
     for free in (False, True):
         # first where the error is made, the pieces holding the coarse controls; where that
         # does not verify, where the replay deviates, the pieces free (each has its own
@@ -202,6 +214,10 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
             return other
     sol.stats["strategy"] = {"attempts": log, "intervals": sol.nlp.layout.intervals,
                              "time_s": time.perf_counter() - started}
+    if missed and sol.status.startswith("infeasible"):
+        sol.status += (f"; not refined: the valve cannot pass the flow the reference asks for "
+                       f"({task.beyond_valve[0].split(': ', 1)[-1].split(' (')[0]}), so no grid "
+                       f"holds this band")
     if pressure_bounds(sol.task.settings) != pressure_bounds(task.settings):
         sol.warnings += [w for w in [_beyond_bounds(sol, sol.task.settings)] if w]
     lower = _lower_unconverged(sol, log)
@@ -483,6 +499,21 @@ def _wider_pressures(model) -> tuple[float, float]:
     floor = (VACUUM_FLOOR - 1.0) * atmosphere(model)
     return (max(model.tank_pressure - HEADROOM * span, floor),
             model.supply_pressure + HEADROOM * span)
+
+
+def _beyond_the_valve(task: Task) -> tuple[Task, str] | None:
+    """``task`` with its hard force band made elastic, and the first attempt's label, where the
+    reference asks for more flow than the valve passes (``task.beyond_valve``: the sizing
+    checks' generous bounds, every supply port fully open or a unit's tank port from supply
+    pressure); None otherwise. Such a band cannot hold: from the hard band IPOPT ends in
+    local infeasibility (battery cases 000, 039 of seed 1 and 003, 008 of seed 7, 15 to 28 s
+    each) and the restarts make it elastic anyway; the least-violating trajectory is the
+    answer, and the strategy returns it unrefined (:func:`solve_verified`)."""
+    elastic = _elastic(task.settings, task)
+    if not task.beyond_valve or elastic is None:
+        return None
+    return (build_task(task.problem, elastic[0]),
+            f"{elastic[1]}: the reference asks for more flow than the valve passes")
 
 
 def _elastic(settings, task: Task) -> tuple[object, str] | None:

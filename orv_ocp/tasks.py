@@ -292,6 +292,9 @@ class Task:
     energy_scale: float
     #: what the task asks that the bundle may not deliver (e.g. more flow than the valve passes)
     warnings: list[str] = field(default_factory=list)
+    #: those of them that say the reference asks for more flow than the valve passes
+    #: (:func:`~orv_ocp.statics.flow_warnings`, generous bounds: a min-energy band cannot hold)
+    beyond_valve: list[str] = field(default_factory=list)
 
     def method(self) -> DirectCollocation:
         return collocation_method(self.settings)
@@ -424,7 +427,8 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
     model = problem.model(**overrides)
     check_reach(model, s.reference, s.horizon)
     check_command_reach(model, s.reference, s.horizon, s.command_bound)
-    flow = (flow_warnings(model, s.reference, s.horizon) + _isotonic_warnings(model, s)
+    beyond_valve = flow_warnings(model, s.reference, s.horizon)
+    flow = (beyond_valve + _isotonic_warnings(model, s)
             + _resolution_warnings(s, collocation_method(s)) + _ignored_weight(s))
     x, z, u, r = model.x, model.z, model.u, ca.SX.sym("r")
     sig = model.signals(x=x, z=z, u=u)
@@ -481,7 +485,7 @@ def build_task(problem: Problem, settings: OCPSettings | None = None) -> Task:
         z_scale=model.algebraic_scale, z_lb=z_lb, z_ub=z_ub)
     x0 = initial_state(model, s)
     _check_start(model, s, x0, (x_lb, x_ub), (z_lb, z_ub))
-    return Task(problem, s, model, ocp, x0, energy_scale, flow)
+    return Task(problem, s, model, ocp, x0, energy_scale, flow, beyond_valve)
 
 
 def nlp_state_scale(model: BundleModel, spool_scale: float) -> np.ndarray:

@@ -124,6 +124,9 @@ def test_attempts_are_tallied_by_kind(tmp_path):
     assert ba.kind("refinement 2 (free controls), cold start") == "refinement, free controls"
     assert ba.kind("without the continuation: refinement 1") == "plain path: refinement, held controls"
     assert ba.kind("restart: static guess, elastic band (penalty 10000)") == "restart"
+    assert ba.kind("first, elastic band (penalty 10000): the reference asks for more flow than "
+                   "the valve passes") == "first solve, band elastic (beyond the valve)"
+    assert ba.kind("first") == "first solve"
     assert ba.kind("restart: spools scaled by 0.1 of their own") \
         == "restart: spools rescaled"
     assert ba.kind("friction compensated: continuation: without friction") == \

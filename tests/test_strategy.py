@@ -196,15 +196,24 @@ def test_the_same_problem_gives_the_same_answer_every_run():
     assert untimed[0] == untimed[1]
 
 
-def test_a_band_that_cannot_hold_is_reported_missed_by_how_much_and_when():
-    # a 190 N step in 20 ms on the 4 L/min valve: no trajectory stays within 5 N of it. IPOPT
-    # fails on the hard band; the elastic band says where and by how much it is missed
+def _impossible_step(**ocp) -> orv_ocp.Problem:
+    """orv_min_energy asked for a 190 N step in 20 ms: 9 L/min on its 2 L/min valve."""
     raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_min_energy.toml").raw)
-    raw["ocp"].update(horizon="0.4 s", intervals=20, reference={
-        "kind": "steps", "times": [0.0, 0.2], "values": ["60 N", "250 N"], "rise_time": "0.02 s"})
-    sol = orv_ocp.solve(orv_ocp.from_dict(raw))
+    raw["ocp"].update({"horizon": "0.4 s", "intervals": 20, "reference": {
+        "kind": "steps", "times": [0.0, 0.2], "values": ["60 N", "250 N"], "rise_time": "0.02 s"},
+        **ocp})
+    return orv_ocp.from_dict(raw)
+
+
+def test_a_band_that_cannot_hold_is_reported_missed_by_how_much_and_when():
+    # a 190 N step in 20 ms on the 4 L/min valve: no trajectory stays within 5 N of it, and the
+    # sizing checks say so before any solve (the reference asks for more flow than the valve
+    # passes). The first solve is the elastic band's: it says where and by how much it is missed
+    sol = orv_ocp.solve(_impossible_step())
+    assert sol.task.beyond_valve and "9.04 L/min" in sol.task.beyond_valve[0]
     names = [a["attempt"] for a in sol.stats["strategy"]["attempts"]]
-    assert names[0] == "first" and names[1].startswith("elastic band")
+    assert names[0] == ("first, elastic band (penalty 10000): the reference asks for more flow "
+                        "than the valve passes")
     assert not sol.success and sol.status.startswith("infeasible: the band |F - F_ref| <= 5 N")
     missed = float(sol.status.split("misses it by up to ")[1].split(" N")[0])
     when = float(sol.status.split("at t = ")[1].split(" s")[0])
@@ -213,8 +222,30 @@ def test_a_band_that_cannot_hold_is_reported_missed_by_how_much_and_when():
     grid = np.isin(sol.t, sol.nlp.t_grid[1:])
     assert 20.0 < missed and np.isclose(error[grid].max() - 5.0, missed, rtol=0.05)
     assert 0.2 <= when <= 0.25
-    # the miss is refined like an unverified optimum: it holds on the replay, or says it does not
-    assert ("the miss is the collocation's" in sol.status) == (not sol.verification["passed"])
+    # the valve's miss is not the grid's: no refinement, and the status says why
+    assert not any(n.startswith("refinement") for n in names)
+    assert "; not refined: the valve cannot pass the flow the reference asks for (9.04 L/min" \
+        in sol.status
+    # the plant misses the band too under the least-violating controls: the replay says by how much
+    v = sol.verification
+    assert v["replay_band_miss_N"] > 5.0 + 20.0 and 0.2 <= v["replay_band_miss_time"] <= 0.3
+    assert ("the miss is the collocation's" in sol.status) == (not v["passed"])
+    assert (f"the replay misses the band by up to {v['replay_band_miss_N']:.4g} N" in sol.status) \
+        == (not v["passed"])
+
+
+def test_a_band_within_the_valves_flow_starts_hard():
+    # the same step over 150 ms asks for less flow than the valve passes: no elastic first solve
+    task = build_task(_impossible_step(reference={
+        "kind": "steps", "times": [0.0, 0.2], "values": ["60 N", "120 N"], "rise_time": "0.15 s"}))
+    assert task.beyond_valve == [] and strategy._beyond_the_valve(task) is None
+    # a force-tracking task beyond the valve has no band to make elastic
+    raw = copy.deepcopy(_impossible_step().raw)
+    raw["ocp"]["objective"] = "force-tracking"
+    track = build_task(orv_ocp.from_dict(raw))
+    assert track.beyond_valve and strategy._beyond_the_valve(track) is None
+    elastic, label = strategy._beyond_the_valve(build_task(_impossible_step()))
+    assert elastic.settings.band_penalty == strategy.BAND_PENALTY and label.startswith("elastic band")
 
 
 def test_a_confirmed_lower_unconverged_attempt_is_a_warning():
@@ -320,7 +351,8 @@ def test_a_missed_band_the_replay_does_not_confirm_says_so():
     sol = orv_ocp.solve(orv_ocp.from_dict(raw))
     assert not sol.success and sol.status.startswith("infeasible: the band")
     assert not sol.verification["passed"]
-    assert sol.status.endswith("the miss is the collocation's")
+    assert "the miss is the collocation's; under its controls the replay misses the band by" \
+        in sol.status
     assert f"deviates from that trajectory by {sol.verification['max_deviation']:.3g}" in sol.status
 
 
