@@ -29,7 +29,7 @@ from .errors import ProblemError
 from .physics.energy import ENERGY_KEYS
 from .problem import Problem, as_problem, from_dict
 from .solve import SUCCESS, Solution, Solver
-from .strategy import on_grid, pressure_bounds, solve_verified
+from .strategy import beyond_the_valve, on_grid, pressure_bounds, solve_verified
 from .tasks import build_task
 
 SYSTEMS = ("orv", "mvs", "semu")
@@ -207,7 +207,9 @@ def compare(problem: Problem | str | Path, *, semu: bool = False, options: dict 
     mvs_task = same(mvs_task) if same else mvs_task
     mvs_solver = Solver(mvs_task, options=options)
     attempts = {}
-    if orv.stats["return_status"] in SUCCESS:
+    # (a band beyond the MVS's valve cannot hold: from its feedforward its band is elastic at
+    # once; the ORV's copy would start the hard band, which IPOPT only calls infeasible)
+    if orv.stats["return_status"] in SUCCESS and beyond_the_valve(mvs_task) is None:
         # the MVS nearly copies the ORV's trajectory (its spools stop at their stroke where
         # the ORV's runs on): IPOPT starts at that copy with a barrier small enough to see the
         # objective; where it still ends above the ORV or unverified, from a cold start too

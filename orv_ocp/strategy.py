@@ -13,7 +13,7 @@ wrong on problems nobody tuned, and each has its remedy here:
 * The reference asks for more flow than the valve passes (``Task.beyond_valve``, the sizing
   checks' generous bounds): a min-energy band cannot hold, so the first solve makes it elastic
   and its least-violating trajectory, the penalty raised as below, is the answer, reported
-  missed and not refined (:func:`_beyond_the_valve`).
+  missed and not refined (:func:`beyond_the_valve`).
 * IPOPT fails (restoration failure, iteration limit, infeasibility) from the feedforward
   guess. First (unless IPOPT called it infeasible), the NLP with the spools' states scaled
   ``SPOOL_RESCALE`` times smaller (an oversized valve meters through openings far below its
@@ -127,7 +127,7 @@ def solve_verified(task: Task, *, options: dict | None = None, solver: Solver | 
         return None             # (the caller's own attempts follow: the plain first solve)
     beyond = None
     if sol is None and warm_start is None and guess is None:
-        beyond = _beyond_the_valve(task)
+        beyond = beyond_the_valve(task)
         if beyond:          # (a hard band the valve's flow cannot hold: IPOPT calls it infeasible)
             task, solver = beyond[0], Solver(beyond[0], options=options)
     if sol is None:
@@ -501,7 +501,7 @@ def _wider_pressures(model) -> tuple[float, float]:
             model.supply_pressure + HEADROOM * span)
 
 
-def _beyond_the_valve(task: Task) -> tuple[Task, str] | None:
+def beyond_the_valve(task: Task) -> tuple[Task, str] | None:
     """``task`` with its hard force band made elastic, and the first attempt's label, where the
     reference asks for more flow than the valve passes (``task.beyond_valve``: the sizing
     checks' generous bounds, every supply port fully open or a unit's tank port from supply

@@ -156,6 +156,25 @@ def test_the_compared_mvs_is_no_worse_than_a_solve_of_it():
     assert result.mvs_attempts["orv"]["objective"] > 100 * mvs.objective   # the ORV's start alone
 
 
+def test_a_band_beyond_both_valves_is_missed_by_both_without_the_orvs_start():
+    # orv_min_energy asked for a 190 N step in 20 ms: more flow than either system's valves pass
+    raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_min_energy.toml").raw)
+    raw["ocp"].update({"horizon": "0.4 s", "intervals": 20, "reference": {
+        "kind": "steps", "times": [0.0, 0.2], "values": ["60 N", "250 N"], "rise_time": "0.02 s"}})
+    result = compare(orv_ocp.from_dict(raw))
+    for system in ("orv", "mvs"):
+        sol = result.solutions[system]
+        assert not sol.success and sol.status.startswith("infeasible: the band")
+        first = sol.stats["strategy"]["attempts"][0]["attempt"]
+        assert first.startswith("first, elastic band") and "not refined" in sol.status
+    # the ORV's least-violating trajectory would start the MVS's hard band: not tried
+    assert set(result.mvs_attempts) == {"feedforward"}
+    # n valves pass more than one: the MVS misses by less
+    miss = {k: float(s.status.split("misses it by up to ")[1].split(" N")[0])
+            for k, s in result.solutions.items()}
+    assert miss["mvs"] < miss["orv"]
+
+
 def test_compare_ignores_simulate_and_names_the_system_that_refuses_a_key():
     from orv_ocp.compare import compare
     base = orv_ocp.load(PROBLEMS / "orv_force_tracking.toml")

@@ -238,13 +238,13 @@ def test_a_band_within_the_valves_flow_starts_hard():
     # the same step over 150 ms asks for less flow than the valve passes: no elastic first solve
     task = build_task(_impossible_step(reference={
         "kind": "steps", "times": [0.0, 0.2], "values": ["60 N", "120 N"], "rise_time": "0.15 s"}))
-    assert task.beyond_valve == [] and strategy._beyond_the_valve(task) is None
+    assert task.beyond_valve == [] and strategy.beyond_the_valve(task) is None
     # a force-tracking task beyond the valve has no band to make elastic
     raw = copy.deepcopy(_impossible_step().raw)
     raw["ocp"]["objective"] = "force-tracking"
     track = build_task(orv_ocp.from_dict(raw))
-    assert track.beyond_valve and strategy._beyond_the_valve(track) is None
-    elastic, label = strategy._beyond_the_valve(build_task(_impossible_step()))
+    assert track.beyond_valve and strategy.beyond_the_valve(track) is None
+    elastic, label = strategy.beyond_the_valve(build_task(_impossible_step()))
     assert elastic.settings.band_penalty == strategy.BAND_PENALTY and label.startswith("elastic band")
 
 
