@@ -5,6 +5,7 @@ exit code 130. Every error line starts with ``orv-ocp: ``."""
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import signal
 import sys
@@ -54,6 +55,24 @@ def _interrupted(signum, frame):
     sys.stdout.flush()
     print(f"{PROG}: interrupted", file=sys.stderr, flush=True)
     os._exit(EXIT_INTERRUPTED)
+
+
+def show_attempts(stream=None) -> bool:
+    """On a terminal (``stream``, stderr by default), each attempt of the solve strategy as it
+    ends, one ``orv-ocp: attempt ...`` line (:data:`orv_ocp.strategy.LOG`): a long solve says
+    what it is doing. Piped or redirected, nothing (the output stays the result's lines).
+    Returns whether the lines are shown."""
+    stream = sys.stderr if stream is None else stream
+    if not (hasattr(stream, "isatty") and stream.isatty()):
+        return False
+    log = logging.getLogger("orv_ocp.strategy")
+    if not any(h.get_name() == "orv-ocp attempts" for h in log.handlers):
+        handler = logging.StreamHandler(stream)
+        handler.set_name("orv-ocp attempts")
+        handler.setFormatter(logging.Formatter(f"{PROG}: %(message)s"))
+        log.addHandler(handler)
+    log.setLevel(logging.INFO)
+    return True
 
 
 def _out_dir(value: str) -> Path:
@@ -126,6 +145,7 @@ def _cmd_solve(args) -> int:
     from .solve import solve
 
     problem = _load(args.problem)
+    show_attempts()
     with BackgroundPlots(not args.no_plots) as plots:    # loads matplotlib meanwhile
         sol = solve(problem)
         path = write_json(args.out / "result.json", sol.to_json())
@@ -157,6 +177,7 @@ def _cmd_compare(args) -> int:
     from .results import write_atomic, write_json
 
     problem = _load(args.problem or str(shipped("problems") / "compare_default.toml"))
+    show_attempts()
     result = compare(problem, semu=args.semu)
     write_json(args.out / "compare.json", result.to_json())
     write_atomic(args.out / "compare.md", result.markdown())

@@ -29,7 +29,7 @@ from .errors import ProblemError
 from .physics.energy import ENERGY_KEYS
 from .problem import Problem, as_problem, from_dict
 from .solve import SUCCESS, Solution, Solver
-from .strategy import beyond_the_valve, on_grid, pressure_bounds, solve_verified
+from .strategy import LOG, beyond_the_valve, on_grid, pressure_bounds, solve_verified
 from .tasks import build_task
 
 SYSTEMS = ("orv", "mvs", "semu")
@@ -195,6 +195,7 @@ def compare(problem: Problem | str | Path, *, semu: bool = False, options: dict 
         raise ProblemError("[ocp] is required to compare (missing)")
     solutions, seeds = {}, {}
     orv_task = _task(problem, "orv")
+    LOG.info("the orv, from its feedforward:")
     orv = solve_verified(orv_task, options=options)
     solutions["orv"], seeds["orv"] = orv, "feedforward"
     mvs_task = _task(problem, "mvs")
@@ -214,6 +215,7 @@ def compare(problem: Problem | str | Path, *, semu: bool = False, options: dict 
         # the ORV's runs on): IPOPT starts at that copy with a barrier small enough to see the
         # objective; where it still ends above the ORV or unverified, from a cold start too
         guess = orv_to_mvs_guess(orv, mvs_solver)
+        LOG.info("the mvs, from the orv's optimum:")
         seeded = solve_verified(mvs_task, solver=mvs_solver, options=options, guess=guess,
                                 copy=True)
         attempts["orv"] = seeded
@@ -225,6 +227,7 @@ def compare(problem: Problem | str | Path, *, semu: bool = False, options: dict 
     # unverified first solve above the verified one from the ORV's start is not refined
     verified = [a.objective for a in attempts.values() if a.success]
     beat = min(verified) if verified else None
+    LOG.info("the mvs, from its feedforward:")
     attempts["feedforward"] = solve_verified(mvs_task, solver=mvs_solver, options=options, beat=beat)
     # converged and verified first (an unverified optimum exploits the grid, not the plant),
     # then the lowest objective
@@ -235,6 +238,7 @@ def compare(problem: Problem | str | Path, *, semu: bool = False, options: dict 
                          "supply_energy": v.energy["supply"]} for k, v in attempts.items()}
     if semu:
         semu_task = _task(problem, "semu")
+        LOG.info("the semu, from its feedforward:")
         solutions["semu"] = solve_verified(same(semu_task) if same else semu_task, options=options)
         seeds["semu"] = "feedforward"
     _said_unlike(solutions, problem)

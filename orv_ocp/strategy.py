@@ -58,6 +58,7 @@ the verdict is IPOPT's local one (:func:`_locally_infeasible`).
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 
 import numpy as np
@@ -85,6 +86,10 @@ PENALTY_STEPS, PENALTY_STEP = 2, 100.0
 #: ``[ocp] spool_scale`` (:func:`_restarts`; benchmarks/README.md, "The spool's scale in the
 #: NLP").
 SPOOL_RESCALE = 0.1
+#: Each attempt, as it ends, at INFO (``orv-ocp solve`` and ``compare`` show them on a terminal).
+LOG = logging.getLogger(__name__)
+#: ... with its status cut at its first clause, and at this many characters.
+LOG_STATUS = 120
 #: When a restart runs (:func:`_restarts`).
 ALWAYS, AFTER_INFEASIBLE, UNLESS_INFEASIBLE = "always", "after infeasible", "unless infeasible"
 #: An interval whose own (local) error exceeds this fraction of the tolerance is refined.
@@ -570,10 +575,17 @@ def _lower_unconverged(sol: Solution, log: list) -> str:
 
 
 def _entry(name: str, sol: Solution) -> dict:
-    return {"attempt": name, "status": sol.status, "intervals": sol.nlp.layout.intervals,
-            "iterations": sol.stats["iterations"], "objective": sol.objective,
-            "time_s": sol.stats.get("total_time_s", float("nan")),
-            "verified": sol.success, "replay_passed": bool(sol.verification.get("passed"))}
+    """An attempt's record in ``solver.strategy``, logged at INFO (:data:`LOG`) as it ends."""
+    entry = {"attempt": name, "status": sol.status, "intervals": sol.nlp.layout.intervals,
+             "iterations": sol.stats["iterations"], "objective": sol.objective,
+             "time_s": sol.stats.get("total_time_s", float("nan")),
+             "verified": sol.success, "replay_passed": bool(sol.verification.get("passed"))}
+    status = sol.status.split("; ")[0]
+    status = status if len(status) <= LOG_STATUS else status[:LOG_STATUS - 3] + "..."
+    LOG.info("attempt %s -> %s (%d iterations, %d intervals, %.3g s)", name,
+             "verified" if sol.success else status, entry["iterations"], entry["intervals"],
+             entry["time_s"])
+    return entry
 
 
 def _rank(sol: Solution) -> tuple:

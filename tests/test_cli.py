@@ -233,3 +233,29 @@ def test_csv_references_take_comments_and_name_the_bad_line(tmp_path, rows, mess
     else:
         with pytest.raises(ProblemError, match=re.escape(message)):
             _read_csv("ref.csv", tmp_path, "ocp")
+
+
+def test_attempts_are_shown_on_a_terminal_only():
+    import io
+    import logging
+
+    from orv_ocp.cli import show_attempts
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    log = logging.getLogger("orv_ocp.strategy")
+    before, level = list(log.handlers), log.level
+    try:
+        piped = io.StringIO()
+        assert not show_attempts(piped) and log.handlers == before
+        tty = Terminal()
+        assert show_attempts(tty) and show_attempts(tty)     # (one handler, however often)
+        assert len(log.handlers) == len(before) + 1
+        log.info("attempt first -> verified (17 iterations, 100 intervals, 0.5 s)")
+        assert tty.getvalue() == "orv-ocp: attempt first -> verified (17 iterations, 100 intervals, 0.5 s)\n"
+    finally:
+        log.handlers[:] = before
+        log.setLevel(level)
+

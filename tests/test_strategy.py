@@ -205,11 +205,19 @@ def _impossible_step(**ocp) -> orv_ocp.Problem:
     return orv_ocp.from_dict(raw)
 
 
-def test_a_band_that_cannot_hold_is_reported_missed_by_how_much_and_when():
+def test_a_band_that_cannot_hold_is_reported_missed_by_how_much_and_when(caplog):
     # a 190 N step in 20 ms on the 4 L/min valve: no trajectory stays within 5 N of it, and the
     # sizing checks say so before any solve (the reference asks for more flow than the valve
     # passes). The first solve is the elastic band's: it says where and by how much it is missed
-    sol = orv_ocp.solve(_impossible_step())
+    with caplog.at_level("INFO", logger="orv_ocp.strategy"):
+        sol = orv_ocp.solve(_impossible_step())
+    # each attempt is logged as it ends, in the order of solver.strategy, with its status
+    attempts = sol.stats["strategy"]["attempts"]
+    logged = [r.getMessage() for r in caplog.records if r.name == "orv_ocp.strategy"]
+    assert len(logged) == len(attempts) >= 2
+    for line, a in zip(logged, attempts):
+        assert line.startswith(f"attempt {a['attempt']} -> infeasible: the band")
+        assert f"({a['iterations']} iterations, {a['intervals']} intervals, " in line
     assert sol.task.beyond_valve and "9.04 L/min" in sol.task.beyond_valve[0]
     names = [a["attempt"] for a in sol.stats["strategy"]["attempts"]]
     assert names[0] == ("first, elastic band (penalty 10000): the reference asks for more flow "
