@@ -258,4 +258,3 @@ def test_attempts_are_shown_on_a_terminal_only():
     finally:
         log.handlers[:] = before
         log.setLevel(level)
-

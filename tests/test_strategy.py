@@ -197,7 +197,8 @@ def test_the_same_problem_gives_the_same_answer_every_run():
 
 
 def _impossible_step(**ocp) -> orv_ocp.Problem:
-    """orv_min_energy asked for a 190 N step in 20 ms: 9 L/min on its 2 L/min valve."""
+    """orv_min_energy asked for a 190 N step in 20 ms: 9.04 L/min at rest, where its 4 L/min (at
+    70 bar) valve passes 2.09 L/min at this supply with every port fully open."""
     raw = copy.deepcopy(orv_ocp.load(PROBLEMS / "orv_min_energy.toml").raw)
     raw["ocp"].update({"horizon": "0.4 s", "intervals": 20, "reference": {
         "kind": "steps", "times": [0.0, 0.2], "values": ["60 N", "250 N"], "rise_time": "0.02 s"},
